@@ -27,6 +27,9 @@ int Caption(const Args& args);
 int CaptionerProbe(const Args& args);
 int CaptionerServe(const Args& args);
 int BenchCaptioner(const Args& args);
+int PolicyInit(const Args& args);
+int LearnerBc(const Args& args);
+int Eval(const Args& args);
 
 // Shared environment flags: --config, --seed, --episode-cap, --image-size, --data-version.
 void AddEnvFlags(ArgParser& parser);

@@ -30,6 +30,9 @@ const std::vector<Subcommand>& Subcommands() {
       {{"caption"}, "print captions for image files", Caption},
       {{"captioner", "probe"}, "diagnostic: spread of image features across frames", CaptionerProbe},
       {{"bench", "captioner"}, "captions/s in-process (batch 1 vs 16) and through the service; cache-hit latency", BenchCaptioner},
+      {{"policy", "init"}, "create the embedded tiny policy (Llama architecture, WordLevel tokenizer)", PolicyInit},
+      {{"learner", "bc"}, "behavioural cloning on expert demonstrations, best valid_seen epoch kept", LearnerBc},
+      {{"eval"}, "success per task type (the paper's Table 1) for a checkpoint and baselines", Eval},
       {{"bench", "captioner-load"}, "concurrent clients against a CaptionerService: statuses, latency, RSS", CaptionLoadTest},
   };
   return *kCommands;

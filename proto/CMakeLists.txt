@@ -1,5 +1,5 @@
 # C++ messages and gRPC stubs generated from the .proto files into viper_proto.
-set(VIPER_PROTOS env.proto captioner.proto)
+set(VIPER_PROTOS env.proto captioner.proto learner.proto)
 set(VIPER_PROTO_OUT ${CMAKE_CURRENT_BINARY_DIR}/gen)
 file(MAKE_DIRECTORY ${VIPER_PROTO_OUT}/proto)
 

@@ -1,0 +1,442 @@
+#include "actor/learner_client.h"
+
+#include <algorithm>
+#include <cstdio>
+#include <utility>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "common/grpc_auth.h"
+#include "grpcpp/create_channel.h"
+#include "grpcpp/security/credentials.h"
+#include "grpcpp/support/channel_arguments.h"
+#include "learner/episode_codec.h"
+#include "learner/weight_chunks.h"
+
+namespace viper::actor {
+namespace {
+
+namespace v1 = ::viper::learner::v1;
+
+uint64_t SeedFrom(uint64_t seed) {
+  if (seed != 0) return seed;
+  std::random_device device;
+  return (uint64_t{device()} << 32) ^ device();
+}
+
+absl::Duration Jittered(absl::Duration backoff, std::mt19937_64& rng) {
+  std::uniform_real_distribution<double> fraction(0.5, 1.0);
+  return backoff * fraction(rng);
+}
+
+void LogTo(const std::function<void(absl::string_view)>& log, absl::string_view prefix,
+           absl::string_view line) {
+  if (log) {
+    log(line);
+  } else {
+    std::fprintf(stderr, "%.*s: %.*s\n", static_cast<int>(prefix.size()), prefix.data(),
+                 static_cast<int>(line.size()), line.data());
+  }
+}
+
+}  // namespace
+
+std::shared_ptr<grpc::Channel> CreateLearnerChannel(const std::string& target,
+                                                    int max_receive_message_bytes) {
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(max_receive_message_bytes);
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 2000);
+  // A weight stream is idle between versions (minutes); without pings a learner host that
+  // vanished without closing the TCP connection would never be noticed.
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 30000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10000);
+  args.SetInt(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
+  return grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+}
+
+absl::Status RetryOptions::Validate() const {
+  if (initial_backoff <= absl::ZeroDuration() || max_backoff < initial_backoff) {
+    return absl::InvalidArgumentError("RetryOptions needs 0 < initial_backoff <= max_backoff");
+  }
+  if (!(backoff_multiplier >= 1.0)) {
+    return absl::InvalidArgumentError("RetryOptions.backoff_multiplier must be >= 1");
+  }
+  return absl::OkStatus();
+}
+
+absl::Status EpisodeOutboxOptions::Validate() const {
+  if (max_episodes < 1 || max_batch_episodes < 1 || max_batch_bytes < 1024) {
+    return absl::InvalidArgumentError(
+        "EpisodeOutboxOptions needs max_episodes >= 1, max_batch_episodes >= 1, "
+        "max_batch_bytes >= 1024");
+  }
+  if (call_deadline <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("EpisodeOutboxOptions.call_deadline must be positive");
+  }
+  return retry.Validate();
+}
+
+absl::Status WeightWatcherOptions::Validate() const {
+  if (!actor_id.empty()) {
+    if (absl::Status s = rl::ValidateActorId(actor_id, "actor_id"); !s.ok()) return s;
+  }
+  return retry.Validate();
+}
+
+// ----------------------------------------------------------------------------------------------
+// EpisodeOutbox
+
+EpisodeOutbox::EpisodeOutbox(std::shared_ptr<grpc::ChannelInterface> channel,
+                             EpisodeOutboxOptions options)
+    : stub_(v1::LearnerService::NewStub(std::move(channel))),
+      options_(std::move(options)),
+      options_status_(options_.Validate()) {
+  {
+    absl::MutexLock lock(&mu_);
+    rng_.seed(SeedFrom(options_.retry.jitter_seed));
+  }
+  if (!options_status_.ok()) return;  // Push reports it; no thread to run
+  absl::MutexLock lock(&join_mu_);
+  sender_ = std::thread([this] { SenderLoop(); });
+}
+
+EpisodeOutbox::~EpisodeOutbox() { Stop(); }
+
+void EpisodeOutbox::Log(absl::string_view line) const {
+  LogTo(options_.log, "episode_outbox", line);
+}
+
+absl::Status EpisodeOutbox::Push(rl::Episode episode, absl::Duration wait) {
+  if (!options_status_.ok()) return options_status_;
+  // The learner would reject it anyway; saying so here names the bug in the actor at once.
+  if (options_.validate_on_push) {
+    if (absl::Status s = rl::ValidateEpisode(episode); !s.ok()) return s;
+  }
+  const absl::Time deadline = absl::Now() + wait;
+  absl::MutexLock lock(&mu_);
+  while (!stopping_ && queue_.size() >= options_.max_episodes) {
+    if (cv_.WaitWithDeadline(&mu_, deadline) && queue_.size() >= options_.max_episodes &&
+        absl::Now() >= deadline) {
+      break;
+    }
+  }
+  if (stopping_) return absl::FailedPreconditionError("EpisodeOutbox is stopped");
+  if (queue_.size() >= options_.max_episodes) {
+    return absl::ResourceExhaustedError(
+        absl::StrCat("episode outbox is full (", options_.max_episodes,
+                     " unacknowledged episodes; is the learner reachable?)"));
+  }
+  queue_.push_back(std::move(episode));
+  ++counters_.pushed;
+  cv_.SignalAll();
+  return absl::OkStatus();
+}
+
+absl::Status EpisodeOutbox::Flush(absl::Duration timeout) {
+  const absl::Time deadline = absl::Now() + timeout;
+  absl::MutexLock lock(&mu_);
+  while (!queue_.empty()) {
+    if (cv_.WaitWithDeadline(&mu_, deadline) && absl::Now() >= deadline) break;
+  }
+  if (queue_.empty()) return absl::OkStatus();
+  return absl::DeadlineExceededError(absl::StrCat(
+      queue_.size(), " episodes still unacknowledged after ", absl::FormatDuration(timeout)));
+}
+
+void EpisodeOutbox::Stop() {
+  {
+    absl::MutexLock lock(&mu_);
+    stopping_ = true;
+    if (in_flight_ != nullptr) in_flight_->TryCancel();
+    cv_.SignalAll();
+  }
+  absl::MutexLock lock(&join_mu_);
+  if (sender_.joinable()) sender_.join();
+}
+
+size_t EpisodeOutbox::queued() const {
+  absl::MutexLock lock(&mu_);
+  return queue_.size();
+}
+
+OutboxCounters EpisodeOutbox::counters() const {
+  absl::MutexLock lock(&mu_);
+  return counters_;
+}
+
+bool EpisodeOutbox::Backoff(absl::Duration backoff) {
+  absl::MutexLock lock(&mu_);
+  const absl::Time until = absl::Now() + Jittered(backoff, rng_);
+  while (!stopping_ && absl::Now() < until) cv_.WaitWithDeadline(&mu_, until);
+  return !stopping_;
+}
+
+void EpisodeOutbox::SenderLoop() {
+  absl::Duration backoff = options_.retry.initial_backoff;
+  size_t batch_limit = options_.max_batch_episodes;
+  int failures_in_row = 0;
+  while (true) {
+    // The batch is a prefix of the queue. Only this thread removes entries, and deque::push_back
+    // keeps references valid, so the episodes can be serialized without holding mu_.
+    std::vector<const rl::Episode*> batch;
+    {
+      absl::MutexLock lock(&mu_);
+      while (!stopping_ && queue_.empty()) cv_.Wait(&mu_);
+      if (stopping_) return;
+      const size_t n = std::min(batch_limit, queue_.size());
+      for (size_t i = 0; i < n; ++i) batch.push_back(&queue_[i]);
+    }
+    v1::SubmitRequest request;
+    request.set_protocol_version(rl::kLearnerProtocolVersion);
+    size_t bytes = 0;
+    bool too_big = false;
+    for (const rl::Episode* e : batch) {
+      v1::Episode* p = request.add_episodes();
+      rl::ToProto(*e, p);
+      const size_t size = p->ByteSizeLong();
+      if (bytes + size > options_.max_batch_bytes) {
+        request.mutable_episodes()->RemoveLast();
+        too_big = request.episodes_size() == 0;
+        break;
+      }
+      bytes += size;
+    }
+    if (too_big) {
+      absl::MutexLock lock(&mu_);
+      Log(absl::StrCat("dropping episode ", rl::EpisodeIdString(queue_.front().id),
+                       ": larger than max_batch_bytes (", options_.max_batch_bytes, ")"));
+      queue_.pop_front();
+      ++counters_.rejected;
+      cv_.SignalAll();
+      continue;
+    }
+    const size_t n = static_cast<size_t>(request.episodes_size());
+
+    grpc::ClientContext context;
+    context.set_deadline(absl::ToChronoTime(absl::Now() + options_.call_deadline));
+    AttachBearerToken(&context, options_.auth_token);
+    {
+      absl::MutexLock lock(&mu_);
+      if (stopping_) return;
+      in_flight_ = &context;
+      counters_.sent += n;
+      ++counters_.calls;
+    }
+    v1::SubmitResponse response;
+    const grpc::Status status = stub_->SubmitEpisodes(&context, request, &response);
+
+    absl::Duration wait;
+    {
+      absl::MutexLock lock(&mu_);
+      in_flight_ = nullptr;
+      if (stopping_) return;
+      if (status.ok()) {
+        // Acks must answer our episodes in order; anything else is a broken server, and resending
+        // is safe (dedup), so treat it like a failed call.
+        bool matches = response.acks_size() == static_cast<int>(n);
+        for (size_t i = 0; matches && i < n; ++i) {
+          const v1::Ack& a = response.acks(static_cast<int>(i));
+          matches =
+              rl::FromProto(a.id()) == queue_[i].id && a.status() != v1::Ack::STATUS_UNSPECIFIED;
+        }
+        if (matches) {
+          for (size_t i = 0; i < n; ++i) {
+            const v1::Ack& a = response.acks(static_cast<int>(i));
+            if (a.status() == v1::Ack::REJECTED) {
+              ++counters_.rejected;
+              Log(absl::StrCat("learner rejected episode ", rl::EpisodeIdString(queue_.front().id),
+                               ": ", a.reason()));
+            } else {
+              ++counters_.acked;
+              if (a.status() == v1::Ack::DUPLICATE) ++counters_.duplicates;
+            }
+            queue_.pop_front();
+          }
+          cv_.SignalAll();
+          backoff = options_.retry.initial_backoff;
+          batch_limit = std::min(options_.max_batch_episodes, batch_limit * 2);
+          if (failures_in_row > 0) {
+            Log(absl::StrCat("learner reachable again after ", failures_in_row, " failed calls"));
+          }
+          failures_in_row = 0;
+          continue;
+        }
+        Log(absl::StrCat("SubmitEpisodes answered ", response.acks_size(), " acks for ", n,
+                         " episodes (or acks out of order); resending"));
+      } else if (status.error_code() == grpc::StatusCode::INVALID_ARGUMENT) {
+        // The request as a whole was refused (e.g. more episodes than the learner takes per call).
+        // Halve the batch; a single episode refused like this is dropped.
+        if (n > 1) {
+          batch_limit = std::max<size_t>(1, n / 2);
+          ++counters_.retries;
+          continue;
+        }
+        Log(absl::StrCat("dropping episode ", rl::EpisodeIdString(queue_.front().id),
+                         ": learner refused the request: ", status.error_message()));
+        queue_.pop_front();
+        ++counters_.rejected;
+        cv_.SignalAll();
+        continue;
+      }
+      ++counters_.retries;
+      ++failures_in_row;
+      // Halving also helps when the request was too large for the server (RESOURCE_EXHAUSTED).
+      if (status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED && n > 1) {
+        batch_limit = std::max<size_t>(1, n / 2);
+      }
+      // Log the first failure of a streak and then every 20th, so a learner restart is one line.
+      if (failures_in_row == 1 || failures_in_row % 20 == 0) {
+        Log(absl::StrCat("SubmitEpisodes failed (", failures_in_row, " in a row, ", queue_.size(),
+                         " episodes queued): code ", static_cast<int>(status.error_code()), " ",
+                         status.error_message()));
+      }
+      wait = backoff;
+      backoff = std::min(backoff * options_.retry.backoff_multiplier, options_.retry.max_backoff);
+    }
+    if (!Backoff(wait)) return;  // Backoff takes mu_ itself
+  }
+}
+
+// ----------------------------------------------------------------------------------------------
+// WeightWatcher
+
+WeightWatcher::WeightWatcher(std::shared_ptr<grpc::ChannelInterface> channel,
+                             WeightWatcherOptions options)
+    : stub_(v1::LearnerService::NewStub(std::move(channel))), options_(std::move(options)) {
+  {
+    absl::MutexLock lock(&mu_);
+    rng_.seed(SeedFrom(options_.retry.jitter_seed));
+    version_ = options_.have_version;
+  }
+  if (absl::Status s = options_.Validate(); !s.ok()) {
+    Log(absl::StrCat("not watching: ", s.message()));
+    return;
+  }
+  absl::MutexLock lock(&join_mu_);
+  thread_ = std::thread([this] { StreamLoop(); });
+}
+
+WeightWatcher::~WeightWatcher() { Stop(); }
+
+void WeightWatcher::Log(absl::string_view line) const {
+  LogTo(options_.log, "weight_watcher", line);
+}
+
+std::shared_ptr<const rl::WeightSet> WeightWatcher::Latest() const {
+  return std::atomic_load(&latest_);
+}
+
+int64_t WeightWatcher::latest_version() const {
+  absl::MutexLock lock(&mu_);
+  return version_;
+}
+
+absl::StatusOr<std::shared_ptr<const rl::WeightSet>> WeightWatcher::WaitForVersion(
+    int64_t version, absl::Duration timeout) {
+  const absl::Time deadline = absl::Now() + timeout;
+  absl::MutexLock lock(&mu_);
+  while (!stopping_ && (version_ < version || std::atomic_load(&latest_) == nullptr)) {
+    if (cv_.WaitWithDeadline(&mu_, deadline) && absl::Now() >= deadline) break;
+  }
+  if (version_ >= version && std::atomic_load(&latest_) != nullptr) {
+    return std::atomic_load(&latest_);
+  }
+  if (stopping_) return absl::CancelledError("WeightWatcher stopped");
+  return absl::DeadlineExceededError(
+      absl::StrCat("weight version ", version, " not received within ",
+                   absl::FormatDuration(timeout), " (have ", version_, ")"));
+}
+
+void WeightWatcher::Stop() {
+  {
+    absl::MutexLock lock(&mu_);
+    stopping_ = true;
+    if (in_flight_ != nullptr) in_flight_->TryCancel();
+    cv_.SignalAll();
+  }
+  absl::MutexLock lock(&join_mu_);
+  if (thread_.joinable()) thread_.join();
+}
+
+WatcherCounters WeightWatcher::counters() const {
+  absl::MutexLock lock(&mu_);
+  return counters_;
+}
+
+bool WeightWatcher::Backoff(absl::Duration backoff) {
+  absl::MutexLock lock(&mu_);
+  const absl::Time until = absl::Now() + Jittered(backoff, rng_);
+  while (!stopping_ && absl::Now() < until) cv_.WaitWithDeadline(&mu_, until);
+  return !stopping_;
+}
+
+void WeightWatcher::StreamLoop() {
+  absl::Duration backoff = options_.retry.initial_backoff;
+  while (true) {
+    grpc::ClientContext context;
+    AttachBearerToken(&context, options_.auth_token);
+    v1::WatchRequest request;
+    request.set_protocol_version(rl::kLearnerProtocolVersion);
+    request.set_actor_id(options_.actor_id);
+    {
+      absl::MutexLock lock(&mu_);
+      if (stopping_) return;
+      in_flight_ = &context;
+      ++counters_.streams;
+      // Only what is newer than what we hold: a reconnect does not download the same version.
+      request.set_have_version(version_);
+    }
+    std::unique_ptr<grpc::ClientReader<v1::WeightsChunk>> reader =
+        stub_->WatchWeights(&context, request);
+    rl::WeightSetAssembler assembler;
+    bool received = false;
+    std::string problem;
+    v1::WeightsChunk chunk;
+    while (reader->Read(&chunk)) {
+      absl::StatusOr<std::optional<rl::WeightSet>> done = assembler.Add(std::move(chunk));
+      chunk.Clear();
+      if (!done.ok()) {
+        problem = std::string(done.status().message());
+        {
+          absl::MutexLock lock(&mu_);
+          ++counters_.bad_chunks;
+        }
+        // Start over on a fresh stream; the server resends the current version from its start.
+        context.TryCancel();
+        while (reader->Read(&chunk)) {
+        }
+        break;
+      }
+      if (!done->has_value()) continue;
+      auto set = std::make_shared<const rl::WeightSet>(std::move(**done));
+      absl::MutexLock lock(&mu_);
+      if (set->version > version_) {
+        version_ = set->version;
+        std::atomic_store(&latest_, std::shared_ptr<const rl::WeightSet>(std::move(set)));
+        ++counters_.versions;
+        received = true;
+        cv_.SignalAll();
+      }
+    }
+    const grpc::Status status = reader->Finish();
+    {
+      absl::MutexLock lock(&mu_);
+      in_flight_ = nullptr;
+      if (stopping_) return;
+      ++counters_.stream_errors;
+    }
+    Log(absl::StrCat("weights stream ended (",
+                     problem.empty() ? absl::StrCat("code ", static_cast<int>(status.error_code()),
+                                                    " ", status.error_message())
+                                     : problem,
+                     "); reconnecting"));
+    if (received) backoff = options_.retry.initial_backoff;
+    if (!Backoff(backoff)) return;
+    backoff = std::min(backoff * options_.retry.backoff_multiplier, options_.retry.max_backoff);
+  }
+}
+
+}  // namespace viper::actor

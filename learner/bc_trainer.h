@@ -1,0 +1,50 @@
+// Behavioural cloning (METHOD.md): L = -mean log pi(a_expert | prompt) over the softmax of the
+// candidates' scores; after every epoch the greedy policy plays valid_seen games and the best
+// epoch's weights are kept.
+#pragma once
+
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "agent/describer.h"
+#include "agent/policy.h"
+#include "env/env_options.h"
+#include "learner/demonstrations.h"
+
+namespace viper::learner {
+
+struct BcOptions {
+  std::string out_dir;  // <out>/best: base (when trained) + adapter + value head; bc_log.json
+  int epochs = 8;
+  double minutes = 0;  // > 0: stop starting epochs after this many minutes
+  int batch_size = 16;
+  double learning_rate = 1e-3;
+  // Also train the base weights: only for the embedded random base, which has no pretraining to
+  // keep. With a real checkpoint BC trains LoRA + value head as the paper does.
+  bool train_base = false;
+  int eval_games = 60;  // valid_seen games per epoch (0 = all 140)
+  int eval_envs = 8;
+  agent::Describer* eval_describer = nullptr;  // how the validation episodes are described
+  env::EnvOptions env;
+  uint64_t seed = 1;
+  std::function<void(const std::string&)> progress;
+};
+
+struct BcResult {
+  int best_epoch = -1;
+  double best_success = -1;
+  std::vector<double> epoch_loss, epoch_accuracy, epoch_success;
+  std::string best_dir;
+};
+
+absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demonstrations& demos,
+                                               const BcOptions& options);
+
+// Mean -log pi(chosen) and accuracy (argmax == chosen) of `steps` under `policy`, no gradients.
+absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& policy,
+                                                      const std::vector<rl::StepRecord>& steps,
+                                                      int batch_size);
+
+}  // namespace viper::learner

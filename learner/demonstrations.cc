@@ -1,0 +1,172 @@
+#include "learner/demonstrations.h"
+
+#include <algorithm>
+#include <filesystem>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "agent/prompt.h"
+#include "common/file_io.h"
+#include "common/status_macros.h"
+#include "nlohmann/json.hpp"
+
+namespace viper::learner {
+
+namespace fs = std::filesystem;
+
+absl::StatusOr<Perception> ParsePerception(absl::string_view name) {
+  if (name == "caption") return Perception::kCaption;
+  if (name == "text_oracle") return Perception::kTextOracle;
+  if (name == "ground_truth") return Perception::kGroundTruth;
+  return absl::InvalidArgumentError(absl::StrCat(
+      "unknown perception \"", name, "\" (expected caption, text_oracle or ground_truth)"));
+}
+
+const char* PerceptionName(Perception p) {
+  switch (p) {
+    case Perception::kCaption:
+      return "caption";
+    case Perception::kTextOracle:
+      return "text_oracle";
+    case Perception::kGroundTruth:
+      return "ground_truth";
+  }
+  return "?";
+}
+
+namespace {
+
+absl::StatusOr<nlohmann::json> ReadJson(const std::string& path) {
+  VIPER_ASSIGN_OR_RETURN(std::string text, ReadTextFile(path));
+  nlohmann::json j = nlohmann::json::parse(text, nullptr, /*allow_exceptions=*/false);
+  if (j.is_discarded()) return absl::InvalidArgumentError(absl::StrCat(path, ": not valid JSON"));
+  return j;
+}
+
+absl::StatusOr<captioner::Image> ReadPng(const std::string& path) {
+  cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
+  if (bgr.empty()) return absl::InvalidArgumentError(absl::StrCat(path, ": cannot decode image"));
+  cv::Mat rgb;
+  cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+  return captioner::Image{
+      rgb.cols, rgb.rows,
+      std::string(reinterpret_cast<const char*>(rgb.data), rgb.total() * rgb.elemSize())};
+}
+
+// Captions of every frame key ("train_0003/frame_001.png"), from captions.json when it was made by
+// the same model, else computed and stored.
+absl::Status FillCaptions(const DemonstrationOptions& o, const std::vector<std::string>& keys,
+                          std::map<std::string, std::string>* captions, int* computed) {
+  if (o.captioner == nullptr)
+    return absl::InvalidArgumentError("perception caption needs a captioner");
+  const std::string path = (fs::path(o.demos_dir) / "captions.json").string();
+  const std::string model_id = o.captioner->model_id();
+  if (fs::exists(path)) {
+    VIPER_ASSIGN_OR_RETURN(nlohmann::json j, ReadJson(path));
+    if (j.value("model_id", "") == model_id && j.contains("captions") &&
+        j["captions"].is_object()) {
+      for (auto it = j["captions"].begin(); it != j["captions"].end(); ++it) {
+        if (it.value().is_string()) (*captions)[it.key()] = it.value().get<std::string>();
+      }
+    }
+  }
+  std::vector<std::string> missing;
+  for (const auto& k : keys)
+    if (!captions->count(k)) missing.push_back(k);
+  for (size_t i = 0; i < missing.size(); i += o.caption_batch) {
+    std::vector<captioner::Image> images;
+    const size_t end = std::min(missing.size(), i + o.caption_batch);
+    for (size_t k = i; k < end; ++k) {
+      VIPER_ASSIGN_OR_RETURN(auto img, ReadPng((fs::path(o.demos_dir) / missing[k]).string()));
+      images.push_back(std::move(img));
+    }
+    std::vector<const captioner::Image*> ptrs;
+    for (const auto& im : images) ptrs.push_back(&im);
+    VIPER_ASSIGN_OR_RETURN(auto texts, o.captioner->Caption(ptrs, o.caption_settings));
+    for (size_t k = i; k < end; ++k) (*captions)[missing[k]] = texts[k - i];
+    *computed += static_cast<int>(end - i);
+    if (o.progress && (i / o.caption_batch) % 20 == 0) {
+      o.progress(absl::StrFormat("bc: captioned %d/%d demonstration frames", end, missing.size()));
+    }
+  }
+  if (!missing.empty()) {
+    nlohmann::json j = {{"model_id", model_id}, {"captions", *captions}};
+    VIPER_RETURN_IF_ERROR(WriteFileAtomically(path, j.dump(1)));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::StatusOr<Demonstrations> LoadDemonstrations(const DemonstrationOptions& o) {
+  const std::string manifest_path = (fs::path(o.demos_dir) / "manifest.json").string();
+  VIPER_ASSIGN_OR_RETURN(nlohmann::json manifest, ReadJson(manifest_path));
+  if (!manifest.contains("episodes") || !manifest["episodes"].is_array()) {
+    return absl::InvalidArgumentError(absl::StrCat(manifest_path, ": no \"episodes\" list"));
+  }
+  struct Raw {
+    nlohmann::json episode;
+    std::string dir;
+  };
+  std::vector<Raw> raws;
+  std::vector<std::string> frame_keys;
+  for (const auto& e : manifest["episodes"]) {
+    if (!e.value("won", false)) continue;
+    const std::string dir = e.value("dir", "");
+    const std::string path = (fs::path(o.demos_dir) / dir / "episode.json").string();
+    VIPER_ASSIGN_OR_RETURN(nlohmann::json ep, ReadJson(path));
+    if (!ep.contains("steps") || !ep["steps"].is_array()) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": no \"steps\" list"));
+    }
+    for (const auto& s : ep["steps"]) frame_keys.push_back(dir + "/" + s.value("frame", ""));
+    raws.push_back({std::move(ep), dir});
+  }
+  Demonstrations out;
+  std::map<std::string, std::string> captions;
+  if (o.perception == Perception::kCaption) {
+    VIPER_RETURN_IF_ERROR(FillCaptions(o, frame_keys, &captions, &out.captioned_frames));
+  }
+  for (const Raw& r : raws) {
+    const std::string goal = r.episode.value("goal", "");
+    const std::string task = r.episode.value("task_type", "");
+    std::vector<std::string> history;
+    for (const auto& s : r.episode["steps"]) {
+      const std::string action = s.value("action", "");
+      std::vector<std::string> admissible = s.value("admissible", std::vector<std::string>());
+      const auto it = std::find(admissible.begin(), admissible.end(), action);
+      const bool skip = o.drop_look_inventory && (action == "look" || action == "inventory");
+      if (it != admissible.end() && !skip) {
+        rl::StepRecord rec;
+        rec.goal = goal;
+        switch (o.perception) {
+          case Perception::kCaption:
+            rec.description = captions[r.dir + "/" + s.value("frame", "")];
+            break;
+          case Perception::kTextOracle:
+            rec.description = s.value("observation", "");
+            break;
+          case Perception::kGroundTruth:
+            rec.description = s.value("description", "");
+            break;
+        }
+        rec.past_actions = agent::RecentActions(history);
+        rec.candidates = std::move(admissible);
+        rec.chosen = static_cast<int32_t>(it - rec.candidates.begin());
+        rec.done = s.value("done", false);
+        rec.reward = s.value("reward", 0.0f);
+        out.steps.push_back(std::move(rec));
+        out.task_types.push_back(task);
+      }
+      history.push_back(action);
+    }
+    ++out.episodes;
+  }
+  if (out.steps.empty())
+    return absl::InvalidArgumentError(
+        absl::StrCat(o.demos_dir, ": no successful demonstration steps"));
+  return out;
+}
+
+}  // namespace viper::learner
