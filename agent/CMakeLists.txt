@@ -8,6 +8,7 @@ add_library(viper_agent
   policy.cc
   prompt.cc
   tiny_policy.cc
+  weights.cc
 )
 target_include_directories(viper_agent PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(viper_agent PUBLIC viper_models viper_tokenizers viper_env viper_env_service

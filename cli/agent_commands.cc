@@ -76,7 +76,7 @@ int LearnerBc(const Args& args) {
   p.AddDouble("lr", 1e-3, "Adam learning rate");
   p.AddString("train-base", "auto", "also train the base weights: yes, no, or auto (yes for a base made by policy init)");
   p.AddInt("eval-games", 60, "valid_seen games per epoch (0 = all)");
-  p.AddInt("threads", 2, "torch threads");
+  p.AddInt("threads", 1, "torch threads (1: tiny models gain nothing from more, and spin-waiting threads collapse on a busy machine)");
   AddEnvFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
@@ -139,7 +139,7 @@ int Eval(const Args& args) {
   p.AddInt("max-games", 0, "first N games of the split (0 = all)");
   p.AddInt("envs", 8, "environments played at once");
   p.AddBool("sample", "sample actions instead of greedy");
-  p.AddInt("threads", 2, "torch threads");
+  p.AddInt("threads", 1, "torch threads (1: tiny models gain nothing from more, and spin-waiting threads collapse on a busy machine)");
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
   int code = 0;

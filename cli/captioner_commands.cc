@@ -1,7 +1,9 @@
 #include <chrono>
 #include <iostream>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
 #include "captioner_service/caption_dataset.h"
 #include "captioner_service/captioner_trainer.h"
 #include "captioner_service/florence_captioner.h"
@@ -43,6 +45,13 @@ int CaptionerTrain(const Args& args) {
   p.AddDouble("lr", 6e-4, "peak learning rate (2e-3 stalls on the text prior)");
   p.AddInt("image-size", 128, "model input size");
   p.AddInt("seed", 1, "initialisation seed");
+  p.AddDouble("aux-weight", 1.0, "weight of the auxiliary object-presence loss (0 = off)");
+  p.AddString("vision-dims", "16,32,64,128", "DaViT stage widths, comma-separated (four stages)");
+  p.AddString("vision-depths", "1,1,1,1", "DaViT blocks per stage, comma-separated (0 = just the patch embedding)");
+  p.AddInt("window", 6, "DaViT window attention size");
+  p.AddDouble("vision-lr-scale", 1.0, "vision-side learning rate relative to --lr");
+  p.AddInt("threads", 2, "torch intra-op threads (1 is faster when the cores are shared)");
+  p.AddInt("max-steps", 1000000, "stop after this many steps (the schedule then follows steps)");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   captioner::CaptionerTrainOptions o;
@@ -53,6 +62,25 @@ int CaptionerTrain(const Args& args) {
   o.learning_rate = p.GetDouble("lr");
   o.image_size = static_cast<int>(p.GetInt("image-size"));
   o.seed = static_cast<uint64_t>(p.GetInt("seed"));
+  o.aux_weight = p.GetDouble("aux-weight");
+  o.vision_lr_scale = p.GetDouble("vision-lr-scale");
+  o.max_steps = static_cast<int>(p.GetInt("max-steps"));
+  o.threads = static_cast<int>(p.GetInt("threads"));
+  o.window_size = static_cast<int>(p.GetInt("window"));
+  auto int_list = [&](const std::string& flag, int64_t min, std::vector<int64_t>* out) {
+    out->clear();
+    for (absl::string_view d : absl::StrSplit(p.GetString(flag), ',', absl::SkipEmpty())) {
+      int64_t v = 0;
+      if (!absl::SimpleAtoi(d, &v) || v < min) return false;
+      out->push_back(v);
+    }
+    return out->size() == 4;
+  };
+  if (!int_list("vision-dims", 1, &o.vision_dims) || !int_list("vision-depths", 0, &o.vision_depths) ||
+      o.window_size < 1) {
+    return Fail(absl::InvalidArgumentError("--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
+                                           "--window >= 1"));
+  }
   if (o.minutes <= 0 || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
     return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
   }
@@ -71,6 +99,7 @@ int CaptionerEval(const Args& args) {
   p.AddInt("batch", 16, "captioning batch size");
   p.AddInt("examples", 3, "example captions to print");
   p.AddBool("json", "print JSON");
+  p.AddBool("oracle", "score the ground-truth descriptions instead of captions (the metric's ceiling)");
   AddCaptionFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
@@ -95,6 +124,9 @@ int CaptionerEval(const Args& args) {
     for (size_t j = i; j < std::min(frames->size(), i + batch); ++j) imgs.push_back(&(*frames)[j].image);
     auto caps = (*cap)->Caption(imgs, settings);
     if (!caps.ok()) return Fail(caps.status());
+    if (p.GetBool("oracle")) {
+      for (size_t j = 0; j < caps->size(); ++j) (*caps)[j] = (*frames)[i + j].description;
+    }
     for (size_t j = 0; j < caps->size(); ++j) {
       const auto& ex = (*frames)[i + j];
       score.Add(ex.visible_objects, captioner::MentionedObjects((*caps)[j]));

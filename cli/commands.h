@@ -30,6 +30,10 @@ int BenchCaptioner(const Args& args);
 int PolicyInit(const Args& args);
 int LearnerBc(const Args& args);
 int Eval(const Args& args);
+int LearnerPpo(const Args& args);
+int LearnerAudit(const Args& args);
+int Actor(const Args& args);
+int Cluster(const Args& args);
 
 // Shared environment flags: --config, --seed, --episode-cap, --image-size, --data-version.
 void AddEnvFlags(ArgParser& parser);

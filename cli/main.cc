@@ -32,6 +32,10 @@ const std::vector<Subcommand>& Subcommands() {
       {{"bench", "captioner"}, "captions/s in-process (batch 1 vs 16) and through the service; cache-hit latency", BenchCaptioner},
       {{"policy", "init"}, "create the embedded tiny policy (Llama architecture, WordLevel tokenizer)", PolicyInit},
       {{"learner", "bc"}, "behavioural cloning on expert demonstrations, best valid_seen epoch kept", LearnerBc},
+      {{"learner", "ppo"}, "one PPO learner rank (serves LearnerService on rank 0; resumes by itself)", LearnerPpo},
+      {{"learner", "audit"}, "check a run's episode ledger: every acknowledged episode used at most once", LearnerAudit},
+      {{"actor"}, "one actor process (envs + captions + local policy + episode outbox)", Actor},
+      {{"cluster"}, "run captioner, learner ranks and actors as local processes", Cluster},
       {{"eval"}, "success per task type (the paper's Table 1) for a checkpoint and baselines", Eval},
       {{"bench", "captioner-load"}, "concurrent clients against a CaptionerService: statuses, latency, RSS", CaptionLoadTest},
   };

@@ -1,8 +1,21 @@
-# Training on top of the agent (torch): demonstrations, behavioural cloning, PPO, checkpoints.
+# Training on top of the agent (torch): demonstrations, behavioural cloning, PPO, checkpoints,
+# the c10d collective, the run config and the learner process.
 add_library(viper_learner_training
   ${CMAKE_CURRENT_LIST_DIR}/bc_trainer.cc
+  ${CMAKE_CURRENT_LIST_DIR}/checkpoint.cc
+  ${CMAKE_CURRENT_LIST_DIR}/collective.cc
   ${CMAKE_CURRENT_LIST_DIR}/demonstrations.cc
+  ${CMAKE_CURRENT_LIST_DIR}/learner_process.cc
+  ${CMAKE_CURRENT_LIST_DIR}/ppo.cc
+  ${CMAKE_CURRENT_LIST_DIR}/run_config.cc
 )
 target_include_directories(viper_learner_training PUBLIC ${PROJECT_SOURCE_DIR} ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(viper_learner_training PUBLIC viper_agent viper_common opencv_core opencv_imgcodecs
-  opencv_imgproc nlohmann_json::nlohmann_json)
+target_link_libraries(viper_learner_training PUBLIC viper_agent viper_rl_protocol viper_metrics viper_common
+  yaml-cpp opencv_core opencv_imgcodecs opencv_imgproc nlohmann_json::nlohmann_json)
+
+# The actor process (torch): policy + environments + captioning client + learner client.
+add_library(viper_actor
+  ${PROJECT_SOURCE_DIR}/actor/actor_process.cc
+)
+target_include_directories(viper_actor PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(viper_actor PUBLIC viper_actor_client viper_learner_training viper_agent viper_captioner_service)

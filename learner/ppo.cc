@@ -1,0 +1,127 @@
+#include "learner/ppo.h"
+
+#include <cmath>
+
+#include "common/random.h"
+#include "common/status_macros.h"
+
+namespace viper::learner {
+
+std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda) {
+  std::vector<PpoSample> out;
+  for (const rl::Episode& e : episodes) {
+    const size_t n = e.steps.size();
+    std::vector<PpoSample> samples(n);
+    double gae = 0;
+    for (size_t i = n; i-- > 0;) {
+      const rl::StepRecord& s = e.steps[i];
+      const double next_value = i + 1 < n ? e.steps[i + 1].value : 0.0;
+      const double delta = s.reward + gamma * next_value - s.value;
+      gae = delta + gamma * lambda * gae;
+      samples[i] = {&s, static_cast<float>(gae), static_cast<float>(gae + s.value)};
+    }
+    out.insert(out.end(), samples.begin(), samples.end());
+  }
+  return out;
+}
+
+PpoTrainer::PpoTrainer(agent::Policy* policy, PpoOptions options, int rank, int world_size,
+                       std::function<void(torch::Tensor&)> all_reduce)
+    : policy_(policy), options_(options), rank_(rank), world_size_(world_size), all_reduce_(std::move(all_reduce)) {
+  for (auto& p : policy_->Parameters(/*include_base=*/false)) if (p.requires_grad()) params_.push_back(p);
+  optimizer_ = std::make_unique<torch::optim::Adam>(params_, torch::optim::AdamOptions(options_.learning_rate));
+}
+
+absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& episodes, uint64_t shuffle_seed) {
+  std::vector<PpoSample> samples = BuildPpoSamples(episodes, options_.gamma, options_.lambda);
+  if (samples.empty()) return absl::InvalidArgumentError("PPO update without samples");
+  if (options_.normalise_advantages && samples.size() > 1) {
+    double mean = 0, sq = 0;
+    for (const auto& s : samples) mean += s.advantage;
+    mean /= samples.size();
+    for (const auto& s : samples) sq += (s.advantage - mean) * (s.advantage - mean);
+    const double stdev = std::sqrt(sq / (samples.size() - 1)) + 1e-8;
+    for (auto& s : samples) s.advantage = static_cast<float>((s.advantage - mean) / stdev);
+  }
+  // Dropout would make the ratio differ from 1 on the first minibatch for no reason.
+  policy_->SetTraining(false);
+  Rng rng(shuffle_seed);
+  std::vector<size_t> order(samples.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  PpoStats stats;
+  const size_t mb = std::max(1, options_.minibatch_size);
+  for (int epoch = 0; epoch < options_.epochs; ++epoch) {
+    rng.Shuffle(order);
+    for (size_t start = 0; start < order.size(); start += mb) {
+      const size_t end = std::min(order.size(), start + mb);
+      const double global_count = static_cast<double>(end - start);
+      std::vector<agent::Decision> decisions;
+      std::vector<int64_t> chosen;
+      std::vector<float> old_logp, adv, ret;
+      for (size_t k = start; k < end; ++k) {
+        if (static_cast<int>((k - start) % world_size_) != rank_) continue;
+        const PpoSample& s = samples[order[k]];
+        decisions.push_back({s.step->goal, s.step->description, s.step->past_actions, s.step->candidates});
+        chosen.push_back(s.step->chosen);
+        old_logp.push_back(s.step->behaviour_logp);
+        adv.push_back(s.advantage);
+        ret.push_back(s.ret);
+      }
+      optimizer_->zero_grad();
+      torch::Tensor loss_policy = torch::zeros({}), loss_value = torch::zeros({}), entropy = torch::zeros({});
+      double kl = 0, clipped = 0;
+      if (!decisions.empty()) {
+        VIPER_ASSIGN_OR_RETURN(auto out, policy_->Score(decisions));
+        auto idx = torch::tensor(chosen, torch::kInt64).unsqueeze(1);
+        auto logp = out.log_probs.gather(1, idx).squeeze(1);
+        auto old = torch::tensor(old_logp);
+        auto a = torch::tensor(adv);
+        auto ratio = torch::exp(logp - old);
+        auto surrogate = torch::min(ratio * a, torch::clamp(ratio, 1 - options_.clip, 1 + options_.clip) * a);
+        loss_policy = -surrogate.sum() / global_count;
+        loss_value = 0.5 * (out.values - torch::tensor(ret)).pow(2).sum() / global_count;
+        // Padding candidates have log pi = -inf; keep them out of the graph so no 0 * inf appears.
+        auto safe_logp = torch::where(out.candidate_mask, out.log_probs, torch::zeros_like(out.log_probs));
+        auto plogp = torch::where(out.candidate_mask, safe_logp.exp() * safe_logp, torch::zeros_like(safe_logp));
+        entropy = -plogp.sum() / global_count;
+        auto loss = loss_policy + options_.value_coef * loss_value - options_.entropy_coef * entropy;
+        loss.backward();
+        torch::NoGradGuard ng;
+        kl = ((ratio - 1) - torch::log(ratio)).sum().item<double>() / global_count;
+        clipped = (ratio - 1).abs().gt(options_.clip).to(torch::kFloat32).sum().item<double>() / global_count;
+      }
+      {
+        torch::NoGradGuard ng;
+        std::vector<torch::Tensor> grads;
+        for (auto& p : params_) grads.push_back(p.grad().defined() ? p.grad().reshape({-1}) : torch::zeros({p.numel()}));
+        auto flat = torch::cat(grads);
+        if (all_reduce_) all_reduce_(flat);
+        int64_t offset = 0;
+        for (auto& p : params_) {
+          auto g = flat.narrow(0, offset, p.numel()).view(p.sizes());
+          if (p.grad().defined()) p.mutable_grad().copy_(g); else p.mutable_grad() = g.clone();
+          offset += p.numel();
+        }
+      }
+      stats.grad_norm += torch::nn::utils::clip_grad_norm_(params_, options_.max_grad_norm);
+      optimizer_->step();
+      stats.policy_loss += loss_policy.item<double>();
+      stats.value_loss += loss_value.item<double>();
+      stats.entropy += entropy.item<double>();
+      stats.approx_kl += kl;
+      stats.clip_fraction += clipped;
+      ++stats.minibatches;
+    }
+  }
+  const double m = std::max(1, stats.minibatches);
+  stats.policy_loss /= m;
+  stats.value_loss /= m;
+  stats.entropy /= m;
+  stats.approx_kl /= m;
+  stats.clip_fraction /= m;
+  stats.grad_norm /= m;
+  stats.samples = static_cast<int64_t>(samples.size());
+  return stats;
+}
+
+}  // namespace viper::learner

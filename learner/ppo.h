@@ -1,0 +1,68 @@
+// PPO on the policy's LoRA + value head (METHOD.md defaults): GAE over each episode with the
+// behaviour values, clipped ratio objective, value loss, entropy bonus over the candidates,
+// several epochs of shuffled minibatches, global grad-norm clip. Data-parallel: every rank sees
+// the same batch and the same minibatch order, computes the loss of its share of each minibatch
+// (normalised by the whole minibatch), and `all_reduce` sums the gradients, so R ranks make the
+// same update as one.
+#pragma once
+
+#include <functional>
+#include <vector>
+
+#include <torch/torch.h>
+
+#include "absl/status/statusor.h"
+#include "agent/policy.h"
+#include "learner/episode.h"
+
+namespace viper::learner {
+
+struct PpoOptions {
+  int epochs = 4;
+  int minibatch_size = 250;
+  double clip = 0.2;
+  double entropy_coef = 0.01;
+  double value_coef = 0.5;
+  double max_grad_norm = 0.5;
+  double gamma = 0.99;
+  double lambda = 0.99;
+  double learning_rate = 1e-4;
+  bool normalise_advantages = true;
+};
+
+struct PpoSample {
+  const rl::StepRecord* step = nullptr;
+  float advantage = 0;
+  float ret = 0;  // GAE return: advantage + behaviour value
+};
+
+// GAE per episode; the last step is terminal (won, or capped as the paper counts it).
+std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda);
+
+struct PpoStats {
+  double policy_loss = 0, value_loss = 0, entropy = 0, approx_kl = 0, clip_fraction = 0, grad_norm = 0;
+  int64_t samples = 0;
+  int minibatches = 0;
+};
+
+class PpoTrainer {
+ public:
+  // `all_reduce` (empty for one rank) sums a flat float tensor across ranks in place.
+  PpoTrainer(agent::Policy* policy, PpoOptions options, int rank = 0, int world_size = 1,
+             std::function<void(torch::Tensor&)> all_reduce = {});
+
+  absl::StatusOr<PpoStats> Update(const std::vector<rl::Episode>& episodes, uint64_t shuffle_seed);
+
+  torch::optim::Adam& optimizer() { return *optimizer_; }
+  const std::vector<torch::Tensor>& parameters() const { return params_; }
+
+ private:
+  agent::Policy* policy_;
+  PpoOptions options_;
+  int rank_, world_size_;
+  std::function<void(torch::Tensor&)> all_reduce_;
+  std::vector<torch::Tensor> params_;
+  std::unique_ptr<torch::optim::Adam> optimizer_;
+};
+
+}  // namespace viper::learner

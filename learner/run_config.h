@@ -1,0 +1,59 @@
+// The run config of `viper cluster`, `viper learner ppo` and `viper actor` (YAML). Every key is
+// optional with the defaults below; an unknown key or a bad value is an error naming the file
+// and the key. `env:` is the environment section every env command reads.
+#pragma once
+
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "env/env_options.h"
+#include "learner/ppo.h"
+#include "nlohmann/json.hpp"
+
+namespace viper::learner {
+
+struct RunConfig {
+  // run:
+  std::string name = "run";
+  std::string runs_dir = "runs";  // the run lives in <runs_dir>/<name>/
+  uint64_t seed = 1;
+  std::string auth_token;  // shared token of every service (also $VIPER_AUTH_TOKEN)
+  // policy:
+  std::string policy_base;       // Hugging Face folder of the base model
+  std::string policy_init;       // checkpoint (adapter + value head) to start from; may be empty
+  std::string normalisation = "token_mean";  // token_mean | sum
+  std::string perception = "caption";        // caption | text_oracle | ground_truth
+  // captioner:
+  std::string captioner_model = "runs/captioner";
+  int captioner_port = 50071;
+  int captioner_max_batch = 16;
+  int captioner_max_wait_ms = 5;
+  // learner:
+  int learner_port = 50070;
+  int ranks = 1;
+  int updates = 20;
+  int steps_per_update = 400;
+  int max_policy_lag = 1;
+  int checkpoint_every = 5;
+  int keep_checkpoints = 3;
+  int learner_metrics_port = 0;  // 0 = no /metrics
+  int threads = 1;               // torch threads per process
+  PpoOptions ppo;
+  // actors:
+  int actors = 2;
+  int envs_per_actor = 4;
+  std::string actor_split = "train";
+  int actor_metrics_port_base = 0;  // actor i serves /metrics on base + i; 0 = off
+  // env:
+  env::EnvOptions env;
+
+  std::string run_dir() const { return runs_dir + "/" + name; }
+  // What a resumed learner must agree with (policy, PPO, batch shape, seed, ranks).
+  nlohmann::json TrainingFingerprint() const;
+  absl::Status Validate() const;
+};
+
+absl::StatusOr<RunConfig> ParseRunConfig(const std::string& yaml_text, const std::string& source);
+absl::StatusOr<RunConfig> LoadRunConfig(const std::string& path);
+
+}  // namespace viper::learner
