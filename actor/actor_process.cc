@@ -142,7 +142,8 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
                       c.envs_per_actor, c.perception, version));
 
   Rng rng(MixSeed(c.seed, incarnation));
-  int64_t started = 0, won = 0, finished = 0, counted_steps = 0;
+  int64_t started = 0, won = 0, finished = 0, counted_steps = 0, version_start_steps = 0;
+  const int64_t budget = c.ActorStepsPerVersion();
   const auto t0 = std::chrono::steady_clock::now();
   auto stopping = [&] { return o.stop != nullptr && o.stop->load(); };
   absl::Status run = runner.Run(
@@ -173,6 +174,11 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
       [&]() {
         steps_f->Get()->Increment(static_cast<double>(runner.env_steps() - counted_steps));
         counted_steps = runner.env_steps();
+        // Pacing: after its share of steps with this version, wait for the learner's next one.
+        while (budget > 0 && runner.env_steps() - version_start_steps >= budget && !stopping() &&
+               watcher.latest_version() <= version) {
+          (void)watcher.WaitForVersion(version + 1, absl::Milliseconds(500));
+        }
         if (watcher.latest_version() > version) {
           auto latest = watcher.Latest();
           if (latest != nullptr && latest->version > version) {
@@ -180,6 +186,7 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
               say(absl::StrCat(actor_id, ": refusing weights version ", latest->version, ": ", s.message()));
             } else {
               version = latest->version;
+              version_start_steps = runner.env_steps();
               runner.set_policy_version(version);
               version_f->Get()->Set(static_cast<double>(version));
             }

@@ -233,7 +233,9 @@ int Cluster(const Args& args) {
       const bool is_learner = c.name.rfind("learner-", 0) == 0;
       if (c.pid <= 0 || is_learner != (phase == 0)) continue;
       int status = 0;
-      for (int i = 0; i < 300 && waitpid(c.pid, &status, WNOHANG) == 0; ++i) {
+      // A learner finishes its update before it checkpoints: give it time.
+      const int tenths = is_learner ? 1800 : 300;
+      for (int i = 0; i < tenths && waitpid(c.pid, &status, WNOHANG) == 0; ++i) {
         std::this_thread::sleep_for(std::chrono::milliseconds(100));
       }
       if (waitpid(c.pid, &status, WNOHANG) == 0) {

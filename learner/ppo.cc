@@ -103,13 +103,18 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
           offset += p.numel();
         }
       }
+      // Each rank's terms cover its share (normalised by the whole minibatch): summed, they are
+      // the minibatch's, so every rank (rank 0 logs them) reports the same stats as one rank.
+      auto terms = torch::tensor({loss_policy.item<float>(), loss_value.item<float>(), entropy.item<float>(),
+                                  static_cast<float>(kl), static_cast<float>(clipped)});
+      if (all_reduce_) all_reduce_(terms);
       stats.grad_norm += torch::nn::utils::clip_grad_norm_(params_, options_.max_grad_norm);
       optimizer_->step();
-      stats.policy_loss += loss_policy.item<double>();
-      stats.value_loss += loss_value.item<double>();
-      stats.entropy += entropy.item<double>();
-      stats.approx_kl += kl;
-      stats.clip_fraction += clipped;
+      stats.policy_loss += terms[0].item<double>();
+      stats.value_loss += terms[1].item<double>();
+      stats.entropy += terms[2].item<double>();
+      stats.approx_kl += terms[3].item<double>();
+      stats.clip_fraction += terms[4].item<double>();
       ++stats.minibatches;
     }
   }

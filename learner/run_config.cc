@@ -2,6 +2,7 @@
 
 #include <cstdlib>
 #include <functional>
+#include <algorithm>
 #include <map>
 
 #include <yaml-cpp/yaml.h>
@@ -39,6 +40,12 @@ nlohmann::json RunConfig::TrainingFingerprint() const {
                    {"entropy_coef", ppo.entropy_coef}, {"value_coef", ppo.value_coef},
                    {"max_grad_norm", ppo.max_grad_norm}, {"gamma", ppo.gamma}, {"lambda", ppo.lambda},
                    {"learning_rate", ppo.learning_rate}, {"normalise_advantages", ppo.normalise_advantages}}}};
+}
+
+int RunConfig::ActorStepsPerVersion() const {
+  if (steps_per_version != 0) return steps_per_version;
+  const int n = std::max(1, actors);
+  return std::max(1, static_cast<int>(1.25 * steps_per_update / n + 0.999));
 }
 
 absl::Status RunConfig::Validate() const {
@@ -92,7 +99,8 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                {"gamma", Bind(&c.ppo.gamma)}, {"lambda", Bind(&c.ppo.lambda)},
                {"learning_rate", Bind(&c.ppo.learning_rate)}, {"normalise_advantages", Bind(&c.ppo.normalise_advantages)}}},
       {"actors", {{"count", Bind(&c.actors)}, {"envs_per_actor", Bind(&c.envs_per_actor)},
-                  {"split", Bind(&c.actor_split)}, {"metrics_port_base", Bind(&c.actor_metrics_port_base)}}},
+                  {"split", Bind(&c.actor_split)}, {"metrics_port_base", Bind(&c.actor_metrics_port_base)},
+                  {"steps_per_version", Bind(&c.steps_per_version)}}},
   };
   if (root.IsDefined() && !root.IsNull()) {
     if (!root.IsMap()) return absl::InvalidArgumentError(absl::StrCat(source, ": the top level must be a mapping"));

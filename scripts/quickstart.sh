@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# Installs, builds, and runs the main job on the embedded default. Today: the household
-# environment and its expert (statistics of the held-out split, per-task success on valid_unseen,
-# demonstrations with frames, a contact sheet), then the perception module: the tiny Florence-2
-# captioner trained on the environment's frames (cached in runs/captioner once trained) and its
-# object-mention precision/recall on valid_unseen. The actor-learner stages (BC, PPO, the eval
-# table) join this script as they land.
+# Installs, builds, and runs the whole embedded pipeline: the household environment and its
+# expert, expert demonstrations with frames, the tiny Florence-2 captioner (trained on the env's
+# frames, or cached in runs/captioner from an earlier run) and its precision/recall, the tiny
+# policy (Llama architecture, WordLevel tokenizer) trained by BC on captioned demonstrations, PPO
+# on the local cluster (captioning service + learner + 2 actors as processes), and the Table-1
+# evaluation on valid_unseen: expert, random, BC, BC+PPO.
 # Usage: scripts/quickstart.sh [--smoke]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,29 +14,69 @@ start=$(date +%s)
 scripts/install_deps.sh
 scripts/build.sh viper
 VIPER=build/cli/viper
-OUT=runs/quickstart
+if [ $SMOKE = 1 ]; then OUT=runs/quickstart-smoke; else OUT=runs/quickstart; fi
 mkdir -p "$OUT"
 
-echo "== [1/6] environment: valid_unseen statistics"
+echo "== [1/10] environment: valid_unseen statistics"
 $VIPER env stats --split valid_unseen
-echo "== [2/6] expert on valid_unseen (the OOD split)"
+echo "== [2/10] expert on valid_unseen (the OOD split)"
 $VIPER expert --split valid_unseen
-echo "== [3/6] expert demonstrations with frames"
-LIMIT=$([ $SMOKE = 1 ] && echo 12 || echo 120)
+echo "== [3/10] expert demonstrations with frames"
+LIMIT=$([ $SMOKE = 1 ] && echo 12 || echo 600)
 $VIPER expert --split train --limit "$LIMIT" --out "$OUT/demos"
-echo "== [4/6] contact sheet of 16 frames"
+echo "== [4/10] contact sheet of 16 frames"
 $VIPER env contact-sheet --split valid_unseen --frames 16 --out "$OUT/contact_sheet.png"
 if [ $SMOKE = 1 ]; then
-  CAPTIONER=$OUT/captioner-smoke; MINUTES=0.4; FRAMES=48
+  CAPTIONER=$OUT/captioner; MINUTES=0.4; FRAMES=48
 else
   CAPTIONER=runs/captioner; MINUTES=9; FRAMES=600
 fi
-echo "== [5/6] captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
+echo "== [5/10] captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
 if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then
   echo "using the captioner trained earlier ($CAPTIONER/training_info.json)"
 else
   $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES
 fi
-echo "== [6/6] captioner: object-mention precision/recall on valid_unseen frames"
+echo "== [6/10] captioner: object-mention precision/recall on valid_unseen frames"
 $VIPER captioner eval --model "$CAPTIONER" --split valid_unseen --max-frames $FRAMES
+echo "== [7/10] policy: tiny Llama + WordLevel tokenizer from the environment's vocabulary, random init"
+$VIPER policy init --out "$OUT/policy-init"
+echo "== [8/10] behavioural cloning on captioned demonstrations (best valid_seen epoch kept)"
+if [ $SMOKE = 1 ]; then BC_FLAGS="--epochs 1 --eval-games 6"; else BC_FLAGS="--epochs 4 --minutes 6 --eval-games 40"; fi
+rm -rf "$OUT/bc"
+$VIPER learner bc --policy "$OUT/policy-init" --demos "$OUT/demos" --out "$OUT/bc" \
+  --perception caption --captioner "$CAPTIONER" $BC_FLAGS
+echo "== [9/10] PPO on the local cluster: captioning service + learner + 2 actors (processes)"
+if [ $SMOKE = 1 ]; then CONFIG=configs/quickstart-smoke.yaml; else CONFIG=configs/quickstart.yaml; fi
+RUN=runs/$(sed -n 's/^  name: *//p' "$CONFIG" | head -1)
+rm -rf "$RUN"   # a fresh PPO run on top of this BC policy (a crashed run resumes if not removed)
+$VIPER cluster --config "$CONFIG"
+PPO_CKPT=$(ls -d "$RUN"/checkpoints/ckpt-* | tail -1)
+$VIPER learner audit --run "$RUN"
+echo "== [10/10] evaluation on valid_unseen (greedy), laid out like the paper's Table 1"
+GAMES=$([ $SMOKE = 1 ] && echo 12 || echo 0)
+{
+  $VIPER eval --agents expert,random --split valid_unseen --max-games $GAMES --json > "$OUT/eval_baselines.json"
+  $VIPER eval --checkpoint "$OUT/bc/best" --name BC --captioner "$CAPTIONER" --split valid_unseen \
+    --max-games $GAMES --json > "$OUT/eval_bc.json"
+  $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO --captioner "$CAPTIONER" --split valid_unseen \
+    --max-games $GAMES --json > "$OUT/eval_bc_ppo.json"
+} 2>&1
+python3 - "$OUT" <<'PY'
+import json, sys
+out = sys.argv[1]
+rows = {}
+for f in ("eval_baselines.json", "eval_bc.json", "eval_bc_ppo.json"):
+    rows.update(json.load(open(f"{out}/{f}"))["rows"])
+tasks = [("pick_and_place_simple", "Pick"), ("look_at_obj_in_light", "Look"), ("pick_clean_then_place_in_recep", "Clean"),
+         ("pick_heat_then_place_in_recep", "Heat"), ("pick_cool_then_place_in_recep", "Cool"), ("pick_two_obj_and_place", "Pick2")]
+fmt = lambda v: "  -  " if v is None else f"{v:5.2f}"
+lines = ["| agent (valid_unseen success) | " + " | ".join(t[1] for t in tasks) + " | Avg |",
+         "|---|" + "---|" * (len(tasks) + 1)]
+for name, r in rows.items():
+    lines.append(f"| {name} | " + " | ".join(fmt(r["per_task"][t]["success"]) for t, _ in tasks) + f" | {fmt(r['average_success'])} |")
+table = "\n".join(lines)
+open(f"{out}/table.md", "w").write(table + "\n")
+print(table)
+PY
 echo "quickstart: done in $(( $(date +%s) - start )) s; outputs in $OUT/"

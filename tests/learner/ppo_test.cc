@@ -1,0 +1,214 @@
+#include "learner/ppo.h"
+
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <thread>
+
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include "learner/collective.h"
+#include "tests/agent/test_policy.h"
+
+namespace viper::learner {
+namespace {
+
+using agent::testing::LoadTiny;
+using agent::testing::Perturb;
+using agent::testing::SyntheticEpisodes;
+
+class PpoTest : public ::testing::Test {
+ protected:
+  void SetUp() override { torch::set_num_threads(1); }
+};
+
+rl::StepRecord Step(float reward, float value, bool done) {
+  rl::StepRecord s;
+  s.reward = reward;
+  s.value = value;
+  s.done = done;
+  return s;
+}
+
+TEST_F(PpoTest, GaeMatchesAHandComputedEpisode) {
+  rl::Episode e;
+  e.steps = {Step(0.0f, 0.5f, false), Step(0.5f, 0.2f, false), Step(1.0f, -0.1f, true)};
+  rl::Episode one;
+  one.steps = {Step(0.0f, 0.3f, true)};
+  // Named: samples point into these episodes.
+  const std::vector<rl::Episode> episodes = {e, one};
+  const auto samples = BuildPpoSamples(episodes, 0.9, 0.8);
+  ASSERT_EQ(samples.size(), 4u);
+  // delta_t = r_t + gamma V_{t+1} - V_t (V after the terminal step = 0); A_t = delta_t + gamma lambda A_{t+1}.
+  // delta2 = 1 + 0 + 0.1 = 1.1              A2 = 1.1
+  // delta1 = 0.5 + 0.9 * -0.1 - 0.2 = 0.21  A1 = 0.21 + 0.72 * 1.1 = 1.002
+  // delta0 = 0 + 0.9 * 0.2 - 0.5 = -0.32    A0 = -0.32 + 0.72 * 1.002 = 0.40144
+  const float want_adv[] = {0.40144f, 1.002f, 1.1f, -0.3f};
+  const float want_ret[] = {0.90144f, 1.202f, 1.0f, 0.0f};
+  for (int i = 0; i < 4; ++i) {
+    EXPECT_NEAR(samples[i].advantage, want_adv[i], 1e-5) << i;
+    EXPECT_NEAR(samples[i].ret, want_ret[i], 1e-5) << i;
+  }
+  // Samples point at their steps, in episode order; the second episode does not see the first.
+  EXPECT_EQ(samples[0].step, &episodes[0].steps[0]);
+  EXPECT_EQ(samples[2].step, &episodes[0].steps[2]);
+  EXPECT_EQ(samples[3].step, &episodes[1].steps[0]);
+}
+
+std::vector<torch::Tensor> Snapshot(const std::vector<torch::Tensor>& params) {
+  std::vector<torch::Tensor> out;
+  for (const auto& p : params) out.push_back(p.detach().clone());
+  return out;
+}
+
+TEST_F(PpoTest, UpdateChangesTheTrainableParametersAndReportsFiniteStats) {
+  auto policy = LoadTiny();
+  ASSERT_NE(policy, nullptr);
+  Perturb(*policy, 1);
+  PpoOptions o;
+  o.epochs = 2;
+  o.minibatch_size = 6;  // 20 samples: 6, 6, 6, 2
+  o.learning_rate = 1e-3;
+  PpoTrainer trainer(policy.get(), o);
+  ASSERT_FALSE(trainer.parameters().empty());
+  for (const auto& p : trainer.parameters()) EXPECT_TRUE(p.requires_grad());
+  // Only LoRA + value head: the frozen base is not handed to the optimizer.
+  EXPECT_EQ(trainer.parameters().size(), policy->NamedTrainable().size());
+  const auto before = Snapshot(trainer.parameters());
+
+  auto stats = trainer.Update(SyntheticEpisodes(4, 5), /*shuffle_seed=*/9);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_EQ(stats->samples, 20);
+  EXPECT_EQ(stats->minibatches, 8);
+  for (double v : {stats->policy_loss, stats->value_loss, stats->entropy, stats->approx_kl, stats->clip_fraction,
+                   stats->grad_norm}) {
+    EXPECT_TRUE(std::isfinite(v)) << v;
+  }
+  EXPECT_GT(stats->entropy, 0);
+  EXPECT_GT(stats->grad_norm, 0);
+  EXPECT_GE(stats->approx_kl, 0);
+  int changed = 0;
+  for (size_t i = 0; i < before.size(); ++i) {
+    EXPECT_TRUE(torch::isfinite(trainer.parameters()[i]).all().item<bool>());
+    changed += !torch::equal(before[i], trainer.parameters()[i]);
+  }
+  EXPECT_EQ(changed, static_cast<int>(before.size())) << "every trainable tensor should move";
+
+  EXPECT_EQ(trainer.Update({}, 1).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+int FreePort() {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  addr.sin_port = 0;
+  EXPECT_EQ(::bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)), 0);
+  socklen_t len = sizeof(addr);
+  EXPECT_EQ(::getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len), 0);
+  ::close(fd);
+  return ntohs(addr.sin_port);
+}
+
+TEST_F(PpoTest, CollectiveRejectsARankOutsideTheWorld) {
+  EXPECT_EQ(Collective::Connect("127.0.0.1", FreePort(), 2, 2, 5).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+// Issue acceptance criterion: R data-parallel ranks make the same update as one rank.
+TEST_F(PpoTest, TwoRanksMakeTheSameUpdateAsOne) {
+  PpoOptions o;
+  o.epochs = 2;
+  o.minibatch_size = 7;  // 15 samples: 7, 7, 1, so the shares are uneven and rank 1 once gets none
+  o.learning_rate = 1e-4;
+  const auto episodes = SyntheticEpisodes(5, 3);
+  constexpr uint64_t kSeed = 21;
+
+  auto reference = LoadTiny();
+  ASSERT_NE(reference, nullptr);
+  Perturb(*reference, 4);
+  PpoTrainer single(reference.get(), o);
+  auto single_stats = single.Update(episodes, kSeed);
+  ASSERT_TRUE(single_stats.ok()) << single_stats.status();
+  ASSERT_EQ(single_stats->minibatches, 6);
+
+  std::unique_ptr<agent::Policy> policies[2] = {LoadTiny(), LoadTiny()};
+  for (auto& p : policies) {
+    ASSERT_NE(p, nullptr);
+    Perturb(*p, 4);
+  }
+  const int port = FreePort();
+  absl::Status status[2];
+  std::vector<torch::Tensor> after[2];
+  std::string broadcast[2];
+  PpoStats rank_stats[2];
+  float reduced[2] = {0, 0};
+  auto rank_main = [&](int rank) {
+    torch::set_num_threads(1);
+    auto c = Collective::Connect("127.0.0.1", port, rank, 2, /*timeout_s=*/30);
+    if (!c.ok()) {
+      status[rank] = c.status();
+      return;
+    }
+    Collective* coll = c->get();
+    // The plumbing the learner uses besides the gradient sum.
+    broadcast[rank] = coll->BroadcastBytes(rank == 0 ? std::string("batch\0bytes", 11) : std::string("ignored"));
+    auto t = torch::full({3}, static_cast<float>(rank + 1));
+    coll->AllReduceSum(t);
+    reduced[rank] = t[2].item<float>();
+
+    PpoTrainer trainer(policies[rank].get(), o, rank, 2, [coll](torch::Tensor& g) { coll->AllReduceSum(g); });
+    auto stats = trainer.Update(episodes, kSeed);
+    if (!stats.ok()) {
+      status[rank] = stats.status();
+      return;
+    }
+    rank_stats[rank] = *stats;
+    after[rank] = Snapshot(trainer.parameters());
+  };
+  std::thread r1(rank_main, 1);
+  rank_main(0);
+  r1.join();
+  for (int r = 0; r < 2; ++r) ASSERT_TRUE(status[r].ok()) << "rank " << r << ": " << status[r];
+  for (int r = 0; r < 2; ++r) {
+    EXPECT_EQ(broadcast[r], std::string("batch\0bytes", 11));
+    EXPECT_EQ(reduced[r], 3.0f);
+  }
+
+  const auto& want = single.parameters();
+  ASSERT_EQ(after[0].size(), want.size());
+  ASSERT_EQ(after[1].size(), want.size());
+  double max_diff = 0, max_moved = 0;
+  auto initial = LoadTiny();
+  Perturb(*initial, 4);
+  const auto start = Snapshot(PpoTrainer(initial.get(), o).parameters());
+  for (size_t i = 0; i < want.size(); ++i) {
+    for (int r = 0; r < 2; ++r) max_diff = std::max(max_diff, (after[r][i] - want[i]).abs().max().item<double>());
+    max_moved = std::max(max_moved, (want[i] - start[i]).abs().max().item<double>());
+  }
+  std::printf("[ 2 ranks ] max |param(2 ranks) - param(1 rank)| = %.3g over %zu tensors (update moved params up to %.3g)\n",
+              max_diff, want.size(), max_moved);
+  EXPECT_LE(max_diff, 1e-5);
+  EXPECT_GT(max_moved, 1e-5) << "the update must move the parameters for the comparison to mean anything";
+
+  // The learner logs rank 0's stats: they must describe the whole batch, not rank 0's share.
+  for (int r = 0; r < 2; ++r) {
+    SCOPED_TRACE(r);
+    const PpoStats& s = rank_stats[r];
+    EXPECT_EQ(s.minibatches, 6);
+    EXPECT_EQ(s.samples, 15);
+    EXPECT_NEAR(s.policy_loss, single_stats->policy_loss, 1e-5);
+    EXPECT_NEAR(s.value_loss, single_stats->value_loss, 1e-5);
+    EXPECT_NEAR(s.entropy, single_stats->entropy, 1e-5);
+    EXPECT_NEAR(s.approx_kl, single_stats->approx_kl, 1e-6);
+    EXPECT_NEAR(s.clip_fraction, single_stats->clip_fraction, 1e-6);
+    EXPECT_NEAR(s.grad_norm, single_stats->grad_norm, 1e-5);
+  }
+}
+
+}  // namespace
+}  // namespace viper::learner
