@@ -142,7 +142,7 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
                       c.envs_per_actor, c.perception, version));
 
   Rng rng(MixSeed(c.seed, incarnation));
-  int64_t started = 0, won = 0, finished = 0, counted_steps = 0, version_start_steps = 0;
+  int64_t started = 0, won = 0, finished = 0, counted_steps = 0, sent_steps_since_version = 0;
   const int64_t budget = c.ActorStepsPerVersion();
   const auto t0 = std::chrono::steady_clock::now();
   auto stopping = [&] { return o.stop != nullptr && o.stop->load(); };
@@ -155,6 +155,7 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
       [&](rl::Episode e) -> absl::Status {
         ++finished;
         won += e.won;
+        sent_steps_since_version += static_cast<int64_t>(e.steps.size());
         episodes_f->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
         // Backpressure: a full outbox (learner away) pauses acting instead of dropping episodes.
         while (true) {
@@ -174,8 +175,10 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
       [&]() {
         steps_f->Get()->Increment(static_cast<double>(runner.env_steps() - counted_steps));
         counted_steps = runner.env_steps();
-        // Pacing: after its share of steps with this version, wait for the learner's next one.
-        while (budget > 0 && runner.env_steps() - version_start_steps >= budget && !stopping() &&
+        // Pacing: once this actor has sent its share of steps since the last version, wait for the
+        // learner's next one (counting sent steps, not taken ones: the learner only sees finished
+        // episodes, so waiting on unfinished ones would stall everybody).
+        while (budget > 0 && sent_steps_since_version >= budget && !stopping() &&
                watcher.latest_version() <= version) {
           (void)watcher.WaitForVersion(version + 1, absl::Milliseconds(500));
         }
@@ -186,7 +189,7 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
               say(absl::StrCat(actor_id, ": refusing weights version ", latest->version, ": ", s.message()));
             } else {
               version = latest->version;
-              version_start_steps = runner.env_steps();
+              sent_steps_since_version = 0;
               runner.set_policy_version(version);
               version_f->Get()->Set(static_cast<double>(version));
             }

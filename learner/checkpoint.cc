@@ -94,7 +94,7 @@ absl::Status WriteCheckpoint(const std::string& root, const LearnerState& state,
                       {"wal_consumed_offset", state.wal_consumed_offset},
                       {"rng_counter", state.rng_counter},
                       {"counters", state.counters}};
-  VIPER_RETURN_IF_ERROR(WriteFileAtomically((tmp / "config.json").string(), config.dump(1)));
+  VIPER_RETURN_IF_ERROR(WriteFileAtomically((tmp / "run_config.json").string(), config.dump(1)));
   // state.json last: its presence marks a complete checkpoint.
   VIPER_RETURN_IF_ERROR(WriteFileAtomically((tmp / "state.json").string(), j.dump(1)));
   for (const auto& e : fs::directory_iterator(tmp)) VIPER_RETURN_IF_ERROR(FsyncPath(e.path(), false));
@@ -118,9 +118,9 @@ std::optional<std::string> LatestCheckpoint(const std::string& root) {
 absl::StatusOr<LearnerState> ReadCheckpoint(const std::string& dir, agent::Policy* policy,
                                             torch::optim::Optimizer* optimizer, const nlohmann::json& config) {
   const fs::path d(dir);
-  VIPER_ASSIGN_OR_RETURN(std::string config_text, ReadTextFile((d / "config.json").string()));
+  VIPER_ASSIGN_OR_RETURN(std::string config_text, ReadTextFile((d / "run_config.json").string()));
   nlohmann::json stored = nlohmann::json::parse(config_text, nullptr, false);
-  if (stored.is_discarded()) return absl::DataLossError(absl::StrCat(dir, "/config.json is not valid JSON"));
+  if (stored.is_discarded()) return absl::DataLossError(absl::StrCat(dir, "/run_config.json is not valid JSON"));
   if (auto diffs = ConfigDifferences(stored, config); !diffs.empty()) {
     return absl::FailedPreconditionError(absl::StrCat("the config does not match checkpoint ", dir,
                                                       " (start a new run or restore the config): ",

@@ -10,3 +10,8 @@ viper_test(ppo_test SRCS ppo_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(checkpoint_test SRCS checkpoint_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(run_config_test SRCS run_config_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(demonstrations_test SRCS demonstrations_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
+
+# Real processes on loopback: kill -9 an actor and the learner, resume, audit the ledger.
+add_test(NAME fault_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/fault_test.sh $<TARGET_FILE:viper>
+         ${CMAKE_BINARY_DIR}/fault_test_run)
+set_tests_properties(fault_test PROPERTIES TIMEOUT 900 RUN_SERIAL TRUE)
