@@ -11,5 +11,6 @@ add_executable(viper
   captioner_serve_bench.cc
   agent_commands.cc
   run_commands.cc
+  bench_system.cc
 )
 target_link_libraries(viper PRIVATE viper_actor viper_agent viper_learner_training viper_models viper_env viper_env_service viper_captioner_service viper_florence_captioner viper_common nlohmann_json::nlohmann_json)

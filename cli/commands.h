@@ -34,6 +34,7 @@ int LearnerPpo(const Args& args);
 int LearnerAudit(const Args& args);
 int Actor(const Args& args);
 int Cluster(const Args& args);
+int BenchSystem(const Args& args);
 
 // Shared environment flags: --config, --seed, --episode-cap, --image-size, --data-version.
 void AddEnvFlags(ArgParser& parser);

@@ -36,6 +36,7 @@ const std::vector<Subcommand>& Subcommands() {
       {{"learner", "audit"}, "check a run's episode ledger: every acknowledged episode used at most once", LearnerAudit},
       {{"actor"}, "one actor process (envs + captions + local policy + episode outbox)", Actor},
       {{"cluster"}, "run captioner, learner ranks and actors as local processes", Cluster},
+      {{"bench", "system"}, "cluster env steps/s with 1/2/4 actors; Mistral-7B-sized LoRA broadcast to 8 actors", BenchSystem},
       {{"eval"}, "success per task type (the paper's Table 1) for a checkpoint and baselines", Eval},
       {{"bench", "captioner-load"}, "concurrent clients against a CaptionerService: statuses, latency, RSS", CaptionLoadTest},
   };

@@ -1,0 +1,45 @@
+# viper bench system: the quickstart run (BC policy, captioning service, learner, actors) with
+# actors.count, run.name and learner.updates overridden per measurement.
+run:
+  name: bench-system
+  dir: runs
+  seed: 1
+  threads: 1            # torch threads per process; the processes share the cores
+policy:
+  base: runs/quickstart/bc/best   # BC trained the tiny base too: the folder holds base + adapter
+  init: runs/quickstart/bc/best
+  normalisation: token_mean
+  perception: caption
+captioner:
+  model: runs/captioner
+  port: 50371
+  max_batch: 16
+  max_wait_ms: 5
+learner:
+  port: 50370
+  ranks: 1
+  updates: 10
+  steps_per_update: 240
+  max_policy_lag: 1
+  checkpoint_every: 2
+  keep_checkpoints: 3
+  metrics_port: 9470
+ppo:
+  epochs: 2
+  minibatch_size: 120
+  clip: 0.2
+  entropy_coef: 0.01
+  value_coef: 0.5
+  max_grad_norm: 0.5
+  gamma: 0.99
+  lambda: 0.99
+  learning_rate: 0.0003
+actors:
+  count: 2
+  envs_per_actor: 4
+  split: train
+  metrics_port_base: 9480
+env:
+  episode_cap: 30
+  image_size: 300
+  seed: 20250101
