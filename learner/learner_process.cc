@@ -280,6 +280,9 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
 
 absl::StatusOr<LedgerAudit> AuditRun(const std::string& run_dir) {
   LedgerAudit a;
+  if (!fs::exists(fs::path(run_dir) / rl::kEpisodeWalFileName)) {
+    return absl::NotFoundError(absl::StrCat(run_dir, " has no episode log (", rl::kEpisodeWalFileName, "): not a run folder"));
+  }
   VIPER_ASSIGN_OR_RETURN(auto intake, rl::EpisodeIntake::Open(run_dir, 0));
   std::set<std::tuple<std::string, uint64_t, uint64_t>> acked;
   for (const auto& e : intake->TakeAll()) acked.insert({e.id.actor_id, e.id.incarnation, e.id.seq});
