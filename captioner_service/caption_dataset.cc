@@ -1,6 +1,7 @@
 #include "captioner_service/caption_dataset.h"
 
 #include <algorithm>
+#include <map>
 
 #include "absl/container/flat_hash_set.h"
 #include "common/hash.h"
@@ -14,7 +15,8 @@ namespace viper::captioner {
 
 namespace {
 
-void AddFrame(const env::Frame& frame, absl::flat_hash_set<std::string>* seen, std::vector<CaptionExample>* out) {
+void AddFrame(const env::Frame& frame, int grid, absl::flat_hash_set<std::string>* seen,
+              std::vector<CaptionExample>* out) {
   const size_t bytes = frame.rgb.total() * frame.rgb.elemSize();
   const std::string hash = Sha256Hex(frame.rgb.data, bytes);
   if (!seen->insert(hash).second) return;
@@ -25,6 +27,26 @@ void AddFrame(const env::Frame& frame, absl::flat_hash_set<std::string>* seen, s
   ex.description = frame.description;
   for (const auto& e : frame.entities) {
     if (e.kind == env::EntityKind::kObject || e.kind == env::EntityKind::kHeldObject) ex.visible_objects.insert(e.type);
+  }
+  if (grid > 0 && !frame.labels.empty()) {
+    // Pixel label -> region of its entity's type (instances of one type share a region).
+    std::vector<int> region_of(256, -1);
+    std::map<std::pair<std::string, bool>, int> by_type;
+    for (const auto& e : frame.entities) {
+      const bool rec = e.kind == env::EntityKind::kReceptacle;
+      auto [it, added] = by_type.emplace(std::make_pair(e.type, rec), static_cast<int>(ex.regions.size()));
+      if (added) ex.regions.push_back({e.type, rec, std::vector<int32_t>(grid * grid, 0)});
+      region_of[e.label] = it->second;
+    }
+    const int rows = frame.labels.rows, cols = frame.labels.cols;
+    for (int y = 0; y < rows; ++y) {
+      const uint8_t* row = frame.labels.ptr<uint8_t>(y);
+      const int gy = y * grid / rows;
+      for (int x = 0; x < cols; ++x) {
+        const int r = region_of[row[x]];
+        if (row[x] != 0 && r >= 0) ex.regions[r].cell_pixels[gy * grid + x * grid / cols]++;
+      }
+    }
   }
   out->push_back(std::move(ex));
 }
@@ -47,14 +69,14 @@ absl::StatusOr<std::vector<CaptionExample>> CollectFrames(const FrameCollectionO
     auto game = set->Generate(g);
     if (!game.ok()) return game.status();
     auto summary = env::RunExpertEpisode(household, *game, &renderer, [&](const env::RolloutStep& s) {
-      AddFrame(*s.frame, &seen, &out);
+      AddFrame(*s.frame, options.region_grid, &seen, &out);
     });
     if (!summary.ok()) return summary.status();
     household.Reset(*game);
     for (int k = 0; k < options.random_steps_per_game && !household.done(); ++k) {
       const auto& cmds = household.AdmissibleCommands();
       household.Step(cmds[rng.Uniform(cmds.size())]);
-      AddFrame(renderer.Render(household), &seen, &out);
+      AddFrame(renderer.Render(household), options.region_grid, &seen, &out);
     }
   }
   if (out.size() > options.max_frames) out.resize(options.max_frames);

@@ -12,10 +12,19 @@
 
 namespace viper::captioner {
 
+// Where one entity type is visible: its visible pixels in each cell of a grid × grid split of
+// the frame (row-major). For dense training targets.
+struct TypeRegion {
+  std::string type;       // natural type ("apple", "counter top")
+  bool receptacle = false;
+  std::vector<int32_t> cell_pixels;
+};
+
 struct CaptionExample {
   Image image;
   std::string description;                // the renderer's ground truth
   std::set<std::string> visible_objects;  // natural object types visible in the frame
+  std::vector<TypeRegion> regions;        // only when FrameCollectionOptions::region_grid > 0
 };
 
 struct FrameCollectionOptions {
@@ -27,6 +36,8 @@ struct FrameCollectionOptions {
   // never shows: open drawers, far receptacles).
   int random_steps_per_game = 6;
   size_t max_frames = 20000;
+  // > 0: fill CaptionExample::regions on a region_grid × region_grid split of each frame.
+  int region_grid = 0;
 };
 
 // Distinct frames (by image bytes) from expert (and random) episodes.

@@ -1,8 +1,10 @@
 #include "captioner_service/captioner_trainer.h"
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <set>
 
 #include "absl/strings/str_format.h"
@@ -23,13 +25,16 @@ namespace {
 int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) { return static_cast<int>(f->size()); }
 
 // A tiny Florence-2: the base's four-stage DaViT layout and BART encoder-decoder, small widths.
-models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size) {
+models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size, const std::vector<int64_t>& dims,
+                                            const std::vector<int64_t>& depths, int window) {
   models::Florence2Config c = models::TinyFlorence2Config(vocab_size, /*d_model=*/128, /*layers=*/2, /*heads=*/4,
-                                                          /*ffn_dim=*/256, /*window_size=*/6);
-  c.vision.embed_dim = {16, 32, 64, 128};
-  c.vision.num_heads = {1, 2, 4, 4};
-  c.vision.num_groups = {1, 2, 4, 4};
-  c.vision.depths = {1, 1, 1, 1};
+                                                          /*ffn_dim=*/256, /*window_size=*/window);
+  c.vision.embed_dim = dims;
+  // Heads (and channel groups) of 16 channels, at most 4: {16, 32, 64, 128} -> {1, 2, 4, 4}.
+  c.vision.num_heads.clear();
+  for (int64_t d : dims) c.vision.num_heads.push_back(std::clamp<int64_t>(d / 16, 1, 4));
+  c.vision.num_groups = c.vision.num_heads;
+  c.vision.depths = depths;
   c.vision.projection_dim = 128;
   c.text.max_position_embeddings = 128;
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
@@ -59,6 +64,13 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   fo.split = env::Split::kTrain;
   fo.max_games = o.max_games;
   fo.seed = env::kDefaultGenerationSeed;
+  // Each stage's feature grid: stride 4, then 2 per later stage (the patch-embedding convs'
+  // padding rounds up). Regions are counted on the finest grid that is supervised.
+  std::vector<int> stage_grid;
+  for (int s = 0, g = o.image_size; s < 4; ++s) stage_grid.push_back(g = (g + (s == 0 ? 3 : 1)) / (s == 0 ? 4 : 2));
+  const int grid = stage_grid[3];
+  const int first_stage = std::clamp(o.aux_first_stage, 1, 3);
+  fo.region_grid = stage_grid[first_stage];
   auto frames = CollectFrames(fo);
   if (!frames.ok()) return frames.status();
   say(absl::StrFormat("captioner: %d distinct training frames from %d train games (%.0f s)", frames->size(),
@@ -80,7 +92,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
 
   ImageProcessorConfig proc;
   proc.size = o.image_size;
-  models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o.image_size);
+  models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o.image_size, o.vision_dims, o.vision_depths, o.window_size);
   auto model = models::Florence2ModelImpl::Random(config, o.seed);
   model->SetTrainable(true);
   model->train();
@@ -90,6 +102,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   for (const auto& ex : *frames) ptrs.push_back(&ex.image);
   auto pixels = PreprocessImages(ptrs, proc);
   if (!pixels.ok()) return pixels.status();
+  for (auto& ex : *frames) std::string().swap(ex.image.rgb);  // 270 KB a frame, no longer needed
   say(absl::StrFormat("captioner: preprocessed %d frames to %dx%d (%.0f s)", N_frames(frames), o.image_size,
                       o.image_size, elapsed()));
   const auto& tc = config.text;
@@ -117,44 +130,169 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   }
   auto dec_mask = dec_in.ne(tc.pad_token_id);
   dec_mask.select(1, 0).fill_(true);
+  // Dense presence targets over every entity type seen (objects, receptacles, lamps): for the
+  // image tokens [N, 1 + g*g, K] (token 0, the spatial mean, is "anywhere in the frame", token
+  // 1 + i*g + j grid cell (i, j)), and for the raw features of stages first_stage..2 [N, g_s², K].
+  // Localised labels teach the tower shapes far faster than the caption loss alone.
+  std::map<std::string, int64_t> type_index;
+  for (const auto& ex : *frames) {
+    for (const auto& t : ex.visible_objects) type_index.emplace(t, 0);
+    for (const auto& r : ex.regions) type_index.emplace(r.type, 0);
+  }
+  int64_t k = 0;
+  for (auto& [name, i] : type_index) i = k++;
+  k = std::max<int64_t>(1, k);
+  const int fine = fo.region_grid;
+  // uint8 to keep the finer grids small; converted per batch.
+  auto cell_targets = [&](int g) {
+    auto t = torch::zeros({N, static_cast<int64_t>(g) * g, k}, torch::kUInt8);
+    auto acc = t.accessor<uint8_t, 3>();
+    const int f = fine / g;  // fine cells per cell side (grids halve exactly)
+    const double cell_area = std::pow(fo.image_size / static_cast<double>(g), 2);
+    std::vector<int32_t> counts(g * g);
+    for (int64_t i = 0; i < N; ++i) {
+      for (const auto& r : (*frames)[i].regions) {
+        std::fill(counts.begin(), counts.end(), 0);
+        for (int y = 0; y < fine; ++y) {
+          for (int x = 0; x < fine; ++x) counts[(y / f) * g + x / f] += r.cell_pixels[y * fine + x];
+        }
+        const int32_t most = *std::max_element(counts.begin(), counts.end());
+        // A cell holds the type when it covers 1% of the cell, or is where most of a tiny one is.
+        for (int c = 0; c < g * g; ++c) {
+          if (counts[c] > 0 && (counts[c] >= 0.01 * cell_area || counts[c] == most)) acc[i][c][type_index.at(r.type)] = 1;
+        }
+      }
+    }
+    return t;
+  };
+  auto global = torch::zeros({N, 1, k}, torch::kUInt8);
+  for (int64_t i = 0; i < N; ++i) {
+    for (const auto& t : (*frames)[i].visible_objects) global[i][0][type_index.at(t)] = 1;
+    for (const auto& r : (*frames)[i].regions) {
+      if (*std::max_element(r.cell_pixels.begin(), r.cell_pixels.end()) > 0) global[i][0][type_index.at(r.type)] = 1;
+    }
+  }
+  auto presence = torch::cat({global, cell_targets(grid)}, 1);
+  std::vector<torch::Tensor> stage_presence;  // stages first_stage..2
+  std::vector<torch::nn::Linear> stage_heads;
+  for (int st = first_stage; st < 3; ++st) {
+    stage_presence.push_back(cell_targets(stage_grid[st]));
+    stage_heads.emplace_back(torch::nn::LinearOptions(config.vision.embed_dim[st], k));
+  }
+  {
+    double len_sum = 0;
+    for (const auto& t : targets) len_sum += t.size();
+    // The presence loss of the best image-blind predictor (per-type frequencies), for comparison.
+    auto f = presence.to(torch::kFloat32).mean(0).clamp(1e-6, 1 - 1e-6);  // per token and type
+    const double prior_bce = -(f * f.log() + (1 - f) * (1 - f).log()).sum(1).mean().item<double>();
+    say(absl::StrFormat("captioner: %d entity types on a %dx%d grid, targets %.1f tokens on average (max %d), "
+                        "image-blind presence loss %.3f", k, grid, grid, len_sum / N, max_len, prior_bce));
+  }
+  torch::nn::Linear aux_head(torch::nn::LinearOptions(config.text.d_model, presence.size(2)));
   auto prompt = std::vector<int64_t>();
   for (int32_t id : (*tokenizer)->Encode(FlorenceTaskPrompts().at("<DETAILED_CAPTION>"), true)) prompt.push_back(id);
   auto prompt_t = torch::tensor(prompt, torch::kInt64).unsqueeze(0);
 
-  std::vector<torch::Tensor> params;
-  for (auto& p : model->parameters()) if (p.requires_grad()) params.push_back(p);
-  torch::optim::AdamW opt(params, torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
+  // Two groups: the text model, and the vision side (tower, projector, presence head), which may
+  // take a larger learning rate.
+  std::vector<torch::Tensor> params, text_params, vision_params;
+  std::set<const void*> vision_set;
+  for (const auto& [name, t] : model->NamedTensors()) {
+    if (name.find("vision_tower") != std::string::npos || name.find("multi_modal_projector") != std::string::npos) {
+      vision_set.insert(t.unsafeGetTensorImpl());
+    }
+  }
+  for (auto& p : model->parameters()) {
+    if (!p.requires_grad()) continue;
+    params.push_back(p);
+    (vision_set.count(p.unsafeGetTensorImpl()) ? vision_params : text_params).push_back(p);
+  }
+  if (o.aux_weight > 0) {
+    std::vector<torch::Tensor> head_params = aux_head->parameters();
+    for (auto& h : stage_heads) for (auto& p : h->parameters()) head_params.push_back(p);
+    for (auto& p : head_params) {
+      params.push_back(p);
+      vision_params.push_back(p);
+    }
+  }
+  say(absl::StrFormat("captioner: %d text and %d vision-side parameters", [&] {
+    int64_t n = 0; for (auto& p : text_params) n += p.numel(); return n; }(), [&] {
+    int64_t n = 0; for (auto& p : vision_params) n += p.numel(); return n; }()));
+  std::vector<torch::optim::OptimizerParamGroup> groups;
+  groups.emplace_back(text_params, std::make_unique<torch::optim::AdamWOptions>(
+                                       torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
+  groups.emplace_back(vision_params, std::make_unique<torch::optim::AdamWOptions>(
+                                         torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
+  torch::optim::AdamW opt(std::move(groups), torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
   Rng rng(o.seed);
   const double budget_s = o.minutes * 60.0;
   const double train_start = elapsed();
-  double ema = 0;
+  double ema = 0, aux_ema = 0;
+  double t_vision = 0, t_forward = 0, t_backward = 0;  // seconds: vision forward, whole forward, backward + step
   int step = 0;
   for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
     std::vector<int64_t> idx;
     for (int b = 0; b < o.batch_size; ++b) idx.push_back(static_cast<int64_t>(rng.Uniform(N)));
+    // Decode only up to the batch's longest target (most are far shorter than a room overview).
+    size_t batch_len = 1;
+    for (int64_t i : idx) batch_len = std::max(batch_len, targets[i].size());
     auto index = torch::tensor(idx, torch::kInt64);
     auto px = pixels->index_select(0, index);
-    auto enc = model->Encode(px, prompt_t.expand({o.batch_size, prompt_t.size(1)}));
-    auto logits = model->DecodeLogits(dec_in.index_select(0, index), dec_mask.index_select(0, index), enc);
-    auto lab = labels.index_select(0, index);
-    auto loss = torch::nn::functional::cross_entropy(
+    const double t_fwd = elapsed();
+    std::vector<models::DaViTFeatures> stages;
+    auto image_tokens = model->EncodeImage(px, &stages);
+    t_vision += elapsed() - t_fwd;
+    auto enc = model->EncodeWithImageTokens(image_tokens, prompt_t.expand({o.batch_size, prompt_t.size(1)}));
+    const int64_t ub = static_cast<int64_t>(batch_len);
+    auto logits = model->DecodeLogits(dec_in.index_select(0, index).narrow(1, 0, ub),
+                                      dec_mask.index_select(0, index).narrow(1, 0, ub), enc);
+    auto lab = labels.index_select(0, index).narrow(1, 0, ub);
+    auto caption_loss = torch::nn::functional::cross_entropy(
         logits.reshape({-1, logits.size(-1)}), lab.reshape({-1}),
         torch::nn::functional::CrossEntropyFuncOptions().ignore_index(tc.pad_token_id));
+    auto loss = caption_loss;
+    double aux_l = 0;
+    if (o.aux_weight > 0) {
+      TORCH_CHECK(image_tokens.size(1) == presence.size(1), "image tokens ", image_tokens.sizes(),
+                  " do not match the presence grid ", presence.sizes());
+      // Summed over types, averaged over tokens and frames (a mean over ~90 types would scale the
+      // signal down ~90x); each supervised stage counts alike.
+      auto bce = [&](const torch::Tensor& logits, const torch::Tensor& targets) {
+        return torch::nn::functional::binary_cross_entropy_with_logits(
+                   logits, targets.index_select(0, index).to(torch::kFloat32),
+                   torch::nn::functional::BinaryCrossEntropyWithLogitsFuncOptions().reduction(torch::kSum)) /
+               static_cast<double>(o.batch_size * targets.size(1));
+      };
+      auto aux = bce(aux_head(image_tokens), presence);
+      for (size_t h = 0; h < stage_heads.size(); ++h) {
+        aux = aux + bce(stage_heads[h](stages[first_stage + h].tokens), stage_presence[h]);
+      }
+      aux_l = aux.item<double>();
+      loss = loss + o.aux_weight * aux;
+    }
     // Linear warm-up, constant, then cosine decay over the last quarter of the time budget (an
     // early decay stalls the model before it learns to read the image).
-    const double frac = std::min(1.0, (elapsed() - train_start) / budget_s);
+    const double frac = std::min(1.0, std::max((elapsed() - train_start) / budget_s,
+                                               static_cast<double>(step) / o.max_steps));
     const double decay = frac < 0.75 ? 1.0 : 0.5 * (1 + std::cos(M_PI * (frac - 0.75) / 0.25));
     const double lr = o.learning_rate * std::min(1.0, (step + 1) / 50.0) * decay;
-    for (auto& g : opt.param_groups()) static_cast<torch::optim::AdamWOptions&>(g.options()).lr(lr);
+    static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[0].options()).lr(lr);
+    static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[1].options()).lr(lr * o.vision_lr_scale);
+    const double t_bwd = elapsed();
+    t_forward += t_bwd - t_fwd;
     opt.zero_grad();
     loss.backward();
     torch::nn::utils::clip_grad_norm_(params, 1.0);
     opt.step();
-    const double l = loss.item<double>();
+    t_backward += elapsed() - t_bwd;
+    const double l = caption_loss.item<double>();
     ema = step == 0 ? l : 0.95 * ema + 0.05 * l;
+    aux_ema = step == 0 ? aux_l : 0.95 * aux_ema + 0.05 * aux_l;
     if (step % 50 == 0) {
-      say(absl::StrFormat("captioner: step %d  loss %.3f  lr %.2g  %.1f steps/s  %.0f s", step, ema, lr,
-                          (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed()));
+      say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  lr %.2g  %.1f steps/s  %.0f s  "
+                          "(ms/step: vision fwd %.0f, fwd %.0f, bwd+step %.0f)", step, ema, aux_ema, lr,
+                          (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(),
+                          1e3 * t_vision / (step + 1), 1e3 * t_forward / (step + 1), 1e3 * t_backward / (step + 1)));
     }
   }
   model->eval();
@@ -163,7 +301,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   if (absl::Status s = WriteImageProcessorConfig(proc, o.out_dir); !s.ok()) return s;
   nlohmann::json info = {{"trained_by", "viper captioner train"}, {"frames", N}, {"steps", step},
                          {"final_loss_ema", ema}, {"seconds", elapsed()}, {"image_size", o.image_size},
-                         {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate}};
+                         {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate},
+                         {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
+                         {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths}, {"window_size", o.window_size}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";
   say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir, elapsed()));
   return absl::OkStatus();

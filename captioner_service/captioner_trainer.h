@@ -5,6 +5,7 @@
 
 #include <functional>
 #include <string>
+#include <vector>
 
 #include "absl/status/status.h"
 
@@ -12,14 +13,34 @@ namespace viper::captioner {
 
 struct CaptionerTrainOptions {
   std::string out_dir;
-  int image_size = 128;       // the tiny model's input size (the real Florence-2 uses 768)
-  double minutes = 8.0;       // wall-clock budget for the optimisation loop
+  // The tiny model's input size (the real Florence-2 uses 768): 96 takes half the time of 128 per
+  // step and did as well per step, so it gets twice the steps in the budget.
+  int image_size = 96;
+  double minutes = 9.0;       // wall-clock budget for the optimisation loop
   int max_steps = 1000000;
   int batch_size = 32;
-  double learning_rate = 6e-4;  // 2e-3 stalls on the text prior (one caption for every frame)
-  int max_games = 700;        // train-split games whose frames form the dataset
+  // Without the presence loss 2e-3 stalled on the text prior; with it 1.5e-3 and 6e-4 did alike.
+  double learning_rate = 1.5e-3;
+  // Train-split games whose frames form the dataset (of 3,553). With 700 (5,423 frames) the model
+  // fit the train frames (P 0.91, R 0.94) far better than valid_unseen (0.70, 0.70).
+  int max_games = 2000;
+  // Weight of the auxiliary presence loss: multi-label BCE of a linear head over each projected
+  // image token against the entity types the renderer drew in that token's grid cell (the mean
+  // token: in the whole frame). It gives the vision tower a direct, localised signal; the head is
+  // used only while training and is not saved. 3 did worse than 1.
+  double aux_weight = 1.0;
+  // The presence loss is dense (per grid cell, from the renderer's entity masks) on the image
+  // tokens and on the raw features of DaViT stages aux_first_stage..2 (3 = image tokens only).
+  int aux_first_stage = 3;  // 1 (stages 1 and 2 too) did far worse
+  // DaViT stage widths (last = projector input) and blocks per stage. Stage 0 without blocks: its
+  // blocks at stride 4 took most of the step time; a wider stage-0 conv costs little.
+  std::vector<int64_t> vision_dims = {32, 32, 64, 128};
+  std::vector<int64_t> vision_depths = {0, 1, 1, 1};
+  int window_size = 6;         // DaViT window attention size
+  double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   uint64_t seed = 1;
-  int threads = 2;             // torch intra-op threads
+  // torch intra-op threads: on 2 cores shared with other jobs, 2 threads ran 7x slower than 1.
+  int threads = 1;
   std::function<void(const std::string&)> progress;  // one line per report
 };
 

@@ -3,6 +3,7 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "captioner_service/caption_dataset.h"
 #include "captioner_service/captioner_trainer.h"
@@ -38,20 +39,22 @@ captioner::CaptionSettings SettingsFromFlags(const ArgParser& p) {
 int CaptionerTrain(const Args& args) {
   ArgParser p("captioner train", "Trains the embedded tiny Florence-2 captioner on household-environment frames "
                                  "and their ground-truth descriptions; writes a Hugging Face folder.");
+  const captioner::CaptionerTrainOptions d;  // the flags' defaults are the options' defaults
   p.AddString("out", "runs/captioner", "output model folder");
-  p.AddDouble("minutes", 9, "optimisation time budget");
-  p.AddInt("games", 700, "train-split games to collect frames from");
-  p.AddInt("batch", 32, "batch size");
-  p.AddDouble("lr", 6e-4, "peak learning rate (2e-3 stalls on the text prior)");
-  p.AddInt("image-size", 128, "model input size");
-  p.AddInt("seed", 1, "initialisation seed");
-  p.AddDouble("aux-weight", 1.0, "weight of the auxiliary object-presence loss (0 = off)");
-  p.AddString("vision-dims", "16,32,64,128", "DaViT stage widths, comma-separated (four stages)");
-  p.AddString("vision-depths", "1,1,1,1", "DaViT blocks per stage, comma-separated (0 = just the patch embedding)");
-  p.AddInt("window", 6, "DaViT window attention size");
-  p.AddDouble("vision-lr-scale", 1.0, "vision-side learning rate relative to --lr");
-  p.AddInt("threads", 2, "torch intra-op threads (1 is faster when the cores are shared)");
-  p.AddInt("max-steps", 1000000, "stop after this many steps (the schedule then follows steps)");
+  p.AddDouble("minutes", d.minutes, "optimisation time budget");
+  p.AddInt("games", d.max_games, "train-split games to collect frames from");
+  p.AddInt("batch", d.batch_size, "batch size");
+  p.AddDouble("lr", d.learning_rate, "peak learning rate");
+  p.AddInt("image-size", d.image_size, "model input size");
+  p.AddInt("seed", static_cast<int64_t>(d.seed), "initialisation seed");
+  p.AddDouble("aux-weight", d.aux_weight, "weight of the auxiliary object-presence loss (0 = off)");
+  p.AddInt("aux-first-stage", d.aux_first_stage, "also supervise presence on DaViT stages from this one (1-3; 3 = image tokens only)");
+  p.AddString("vision-dims", absl::StrJoin(d.vision_dims, ","), "DaViT stage widths, comma-separated (four stages)");
+  p.AddString("vision-depths", absl::StrJoin(d.vision_depths, ","), "DaViT blocks per stage, comma-separated (0 = just the patch embedding)");
+  p.AddInt("window", d.window_size, "DaViT window attention size");
+  p.AddDouble("vision-lr-scale", d.vision_lr_scale, "vision-side learning rate relative to --lr");
+  p.AddInt("threads", d.threads, "torch intra-op threads (1 is faster when the cores are shared)");
+  p.AddInt("max-steps", d.max_steps, "stop after this many steps (the schedule then follows steps)");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   captioner::CaptionerTrainOptions o;
@@ -64,6 +67,7 @@ int CaptionerTrain(const Args& args) {
   o.seed = static_cast<uint64_t>(p.GetInt("seed"));
   o.aux_weight = p.GetDouble("aux-weight");
   o.vision_lr_scale = p.GetDouble("vision-lr-scale");
+  o.aux_first_stage = static_cast<int>(p.GetInt("aux-first-stage"));
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));
   o.threads = static_cast<int>(p.GetInt("threads"));
   o.window_size = static_cast<int>(p.GetInt("window"));

@@ -1,0 +1,76 @@
+// The household-frame dataset (mention parsing, dense region counts) and a few steps of the
+// tiny-captioner trainer: its folder must stay a plain Florence-2 folder (the presence heads are
+// training-only).
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include "captioner_service/caption_dataset.h"
+#include "captioner_service/captioner_trainer.h"
+#include "captioner_service/florence_captioner.h"
+#include "gtest/gtest.h"
+#include "models/florence2.h"
+#include "nlohmann/json.hpp"
+
+namespace viper::captioner {
+namespace {
+
+TEST(CaptionDatasetTest, MentionedObjectsLongestNameWinsAndPluralsCount) {
+  EXPECT_EQ(MentionedObjects("A counter top with a butter knife and two apples on it."),
+            (std::set<std::string>{"apple", "butter knife"}));
+  EXPECT_EQ(MentionedObjects("An empty shelf."), std::set<std::string>{});
+}
+
+TEST(CaptionDatasetTest, RegionsCountEveryLabelledPixelOnce) {
+  FrameCollectionOptions fo;
+  fo.split = env::Split::kTrain;
+  fo.max_games = 2;
+  fo.region_grid = 4;
+  auto frames = CollectFrames(fo);
+  ASSERT_TRUE(frames.ok()) << frames.status();
+  ASSERT_FALSE(frames->empty());
+  for (const auto& ex : *frames) {
+    int64_t total = 0;
+    std::set<std::string> drawn;
+    for (const auto& r : ex.regions) {
+      ASSERT_EQ(r.cell_pixels.size(), 16u);
+      int64_t n = 0;
+      for (int32_t c : r.cell_pixels) n += c;
+      total += n;
+      if (n > 0 && !r.receptacle) drawn.insert(r.type);
+    }
+    EXPECT_LE(total, static_cast<int64_t>(fo.image_size) * fo.image_size);
+    // Every object type the description can name was drawn somewhere.
+    for (const auto& t : ex.visible_objects) EXPECT_TRUE(drawn.count(t)) << t << " in \"" << ex.description << "\"";
+  }
+  fo.region_grid = 0;
+  auto plain = CollectFrames(fo);
+  ASSERT_TRUE(plain.ok());
+  ASSERT_EQ(plain->size(), frames->size());
+  EXPECT_TRUE(plain->front().regions.empty());
+}
+
+TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
+  const std::string dir = (std::filesystem::temp_directory_path() / "viper_trainer_test").string();
+  std::filesystem::remove_all(dir);
+  CaptionerTrainOptions o;
+  o.out_dir = dir;
+  o.max_games = 2;
+  o.max_steps = 3;
+  o.batch_size = 4;
+  ASSERT_TRUE(TrainTinyCaptioner(o).ok());
+  auto model = models::Florence2ModelImpl::FromFolder(dir);
+  ASSERT_TRUE(model.ok()) << model.status();
+  EXPECT_EQ((*model)->config().vision.embed_dim, o.vision_dims);
+  EXPECT_EQ((*model)->config().vision.depths, o.vision_depths);
+  std::ifstream info(dir + "/training_info.json");
+  auto j = nlohmann::json::parse(info);
+  EXPECT_EQ(j["steps"], 3);
+  auto cap = FlorenceCaptioner::Load(dir);
+  ASSERT_TRUE(cap.ok()) << cap.status();
+  EXPECT_EQ((*cap)->processor().size, o.image_size);
+  std::filesystem::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace viper::captioner
