@@ -1,6 +1,7 @@
 // Trains the embedded default captioner: a tiny Florence-2 (same architecture, small sizes) on the
-// household environment's frames and their ground-truth descriptions, teacher-forced cross-entropy.
-// Writes a Hugging Face folder that FlorenceCaptioner (and Florence2ModelImpl::FromFolder) reads.
+// household environment's frames and their ground-truth descriptions, teacher-forced cross-entropy
+// plus a training-only dense presence loss (see aux_weight). Writes a standard Hugging Face folder
+// that FlorenceCaptioner (and Florence2ModelImpl::FromFolder) reads.
 #pragma once
 
 #include <functional>

@@ -27,15 +27,15 @@ $VIPER expert --split train --limit "$LIMIT" --out "$OUT/demos"
 echo "== [4/10] contact sheet of 16 frames"
 $VIPER env contact-sheet --split valid_unseen --frames 16 --out "$OUT/contact_sheet.png"
 if [ $SMOKE = 1 ]; then
-  CAPTIONER=$OUT/captioner; MINUTES=0.4; FRAMES=48
+  CAPTIONER=$OUT/captioner; MINUTES=0.4; FRAMES=48; CAPTION_GAMES=200
 else
-  CAPTIONER=runs/captioner; MINUTES=9; FRAMES=600
+  CAPTIONER=runs/captioner; MINUTES=9; FRAMES=600; CAPTION_GAMES=2000
 fi
 echo "== [5/10] captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
 if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then
   echo "using the captioner trained earlier ($CAPTIONER/training_info.json)"
 else
-  $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES
+  $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES --games $CAPTION_GAMES
 fi
 echo "== [6/10] captioner: object-mention precision/recall on valid_unseen frames"
 $VIPER captioner eval --model "$CAPTIONER" --split valid_unseen --max-frames $FRAMES
