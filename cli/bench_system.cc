@@ -113,20 +113,12 @@ absl::StatusOr<nlohmann::json> BenchCluster(const std::string& base_config, int 
   text = std::regex_replace(text, std::regex("updates: [0-9]+"), "updates: 100000");
   text = std::regex_replace(text, std::regex("metrics_port(_base)?: [0-9]+"), "metrics_port$1: 0");
   VIPER_RETURN_IF_ERROR(WriteFileAtomically(config_path, text));
-  const pid_t pid = fork();
-  if (pid == 0) {
-    const int fd = ::open("/dev/null", O_WRONLY);
-    dup2(fd, 1);
-    dup2(fd, 2);
-    execl("/proc/self/exe", "viper", "cluster", "--config", config_path.c_str(), nullptr);
-    _exit(127);
-  }
+  const pid_t pid = SpawnViper({"viper", "cluster", "--config", config_path}, "/dev/null");
   std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
   kill(pid, SIGINT);
   int status = 0;
   waitpid(pid, &status, 0);
   int64_t steps = 0, updates = 0;
-  double first = -1, last = -1;
   for (int i = 0; i < actors; ++i) {
     auto log = ReadTextFile(absl::StrCat(runs_dir, "/", name, "/logs/actor-", i, ".log"));
     if (!log.ok()) continue;

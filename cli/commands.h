@@ -2,6 +2,8 @@
 // process exit code; errors are printed to stderr naming the problem.
 #pragma once
 
+#include <sys/types.h>
+
 #include <string>
 #include <vector>
 
@@ -35,6 +37,10 @@ int LearnerAudit(const Args& args);
 int Actor(const Args& args);
 int Cluster(const Args& args);
 int BenchSystem(const Args& args);
+
+// Starts this binary (/proc/self/exe) with `argv` in its own process group, stdout and stderr
+// appended to `output_path`; returns the child's pid (-1 if fork failed).
+pid_t SpawnViper(const std::vector<std::string>& argv, const std::string& output_path);
 
 // Shared environment flags: --config, --seed, --episode-cap, --image-size, --data-version.
 void AddEnvFlags(ArgParser& parser);

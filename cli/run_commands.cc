@@ -110,23 +110,24 @@ struct Child {
   bool restart_on_exit = false;
 };
 
-pid_t Spawn(const Child& c, const std::string& log_path) {
+
+}  // namespace
+
+pid_t SpawnViper(const std::vector<std::string>& argv, const std::string& output_path) {
   const pid_t pid = fork();
   if (pid != 0) return pid;
-  setpgid(0, 0);  // Ctrl-C reaches the cluster only; it stops children in order
-  const int fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
+  setpgid(0, 0);  // Ctrl-C reaches the parent only; it stops its children in order
+  const int fd = ::open(output_path.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
   if (fd >= 0) {
     dup2(fd, 1);
     dup2(fd, 2);
   }
-  std::vector<char*> argv;
-  for (const auto& a : c.argv) argv.push_back(const_cast<char*>(a.c_str()));
-  argv.push_back(nullptr);
-  execv("/proc/self/exe", argv.data());
+  std::vector<char*> args;
+  for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+  args.push_back(nullptr);
+  execv("/proc/self/exe", args.data());
   _exit(127);
 }
-
-}  // namespace
 
 int Cluster(const Args& args) {
   ArgParser p("cluster", "Starts a whole run on this machine as processes: the captioning service, the learner ranks "
@@ -172,7 +173,7 @@ int Cluster(const Args& args) {
   }
   auto log_of = [&](const Child& c) { return (run_dir / "logs" / (c.name + ".log")).string(); };
   for (auto& c : children) {
-    c.pid = Spawn(c, log_of(c));
+    c.pid = SpawnViper(c.argv, log_of(c));
     Print(absl::StrFormat("cluster: started %s (pid %d), log %s", c.name, c.pid, log_of(c)));
   }
 
@@ -213,7 +214,7 @@ int Cluster(const Args& args) {
           Print(absl::StrFormat("cluster: learner-0 %s", how));
         } else if (c.restart_on_exit) {
           ++c.restarts;
-          c.pid = Spawn(c, log_of(c));
+          c.pid = SpawnViper(c.argv, log_of(c));
           Print(absl::StrFormat("cluster: %s %s; restarted (pid %d, restart %d)", c.name, how, c.pid, c.restarts));
         } else {
           Print(absl::StrFormat("cluster: %s %s", c.name, how));
