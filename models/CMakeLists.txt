@@ -10,6 +10,7 @@ add_library(viper_models
   florence2.cc
   florence2_config.cc
   generation.cc
+  integrated_gradients.cc
   kv_cache.cc
   llama.cc
   lora.cc

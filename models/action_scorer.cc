@@ -62,7 +62,24 @@ absl::StatusOr<ScoringOutput> ActionScorer::Score(const std::vector<ScoringReque
   return out;
 }
 
-ScoringOutput ActionScorer::ScoreShared(const std::vector<ScoringRequest>& batch) const {
+absl::StatusOr<ScoringOutput> ActionScorer::ScoreEmbedded(const torch::Tensor& prompt_embeds,
+                                                          const std::vector<ScoringRequest>& batch) const {
+  if (absl::Status s = Validate(batch); !s.ok()) return s;
+  size_t longest = 0;
+  for (const auto& r : batch) longest = std::max(longest, r.prompt.size());
+  const int64_t hidden = model_->hidden_size();
+  if (!prompt_embeds.defined() || prompt_embeds.dim() != 3 || prompt_embeds.size(0) != static_cast<int64_t>(batch.size()) ||
+      prompt_embeds.size(1) != static_cast<int64_t>(longest) || prompt_embeds.size(2) != hidden) {
+    return absl::InvalidArgumentError(absl::StrCat("prompt embeddings must be [", batch.size(), ", ", longest, ", ",
+                                                   hidden, "], got ",
+                                                   prompt_embeds.defined() ? c10::str(prompt_embeds.sizes()) : "undefined"));
+  }
+  ScoringOutput out = ScoreShared(batch, prompt_embeds);
+  Finish(&out);
+  return out;
+}
+
+ScoringOutput ActionScorer::ScoreShared(const std::vector<ScoringRequest>& batch, const torch::Tensor& prompt_embeds) const {
   const torch::Device device = model_->Embed(torch::zeros({1}, torch::kInt64)).device();
   const int64_t B = batch.size();
   int64_t L = 0, K = 0, M = 0;
@@ -87,8 +104,8 @@ ScoringOutput ActionScorer::ScoreShared(const std::vector<ScoringRequest>& batch
   }
   auto valid_t = torch::from_blob(valid.data(), {B, L}, torch::kUInt8).to(torch::kBool).to(device);
   KVCache cache;
-  auto hidden = model_->Forward(model_->Embed(ToTensor(ids, {B, L}, device)), ToTensor(pos, {B, L}, device), valid_t,
-                                nullptr, &cache);
+  auto embeds = prompt_embeds.defined() ? prompt_embeds : model_->Embed(ToTensor(ids, {B, L}, device));
+  auto hidden = model_->Forward(embeds, ToTensor(pos, {B, L}, device), valid_t, nullptr, &cache);
   cache.valid = valid_t;
   auto last_t = ToTensor(last, {B, 1, 1}, device).expand({B, 1, hidden.size(2)});
   ScoringOutput out;

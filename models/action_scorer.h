@@ -46,13 +46,19 @@ class ActionScorer {
   // the model's context.
   absl::StatusOr<ScoringOutput> Score(const std::vector<ScoringRequest>& batch,
                                       ScoringMode mode = ScoringMode::kShared) const;
+  // Shared-mode scoring with the prompts given as embeddings [B, L, H] (L = the longest prompt;
+  // rows past a prompt's length are ignored) instead of looked up from their ids: the entry point
+  // for attributions to input embeddings. The requests' prompt ids give the lengths and are
+  // validated as in Score. Differentiable with respect to `prompt_embeds`.
+  absl::StatusOr<ScoringOutput> ScoreEmbedded(const torch::Tensor& prompt_embeds,
+                                              const std::vector<ScoringRequest>& batch) const;
 
   LlamaModelImpl& model() const { return *model_; }
   ScoreNormalisation normalisation() const { return norm_; }
 
  private:
   absl::Status Validate(const std::vector<ScoringRequest>& batch) const;
-  ScoringOutput ScoreShared(const std::vector<ScoringRequest>& batch) const;
+  ScoringOutput ScoreShared(const std::vector<ScoringRequest>& batch, const torch::Tensor& prompt_embeds = {}) const;
   ScoringOutput ScoreNaive(const std::vector<ScoringRequest>& batch) const;
   void Finish(ScoringOutput* out) const;
 
