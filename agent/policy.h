@@ -71,6 +71,9 @@ class Policy {
   models::LlamaModelImpl& model() const { return *model_; }
   const models::Tokenizer& tokenizer() const { return *tokenizer_; }
   models::ValueHead value_head() const { return value_head_; }
+  const models::ActionScorer& scorer() const { return *scorer_; }
+  // Whether candidates are tokenised with a leading space (false for SentencePiece).
+  bool leading_space() const { return leading_space_; }
   const std::string& base_dir() const { return base_dir_; }
 
  private:

@@ -29,6 +29,7 @@ class FlorenceCaptioner final : public Captioner {
   std::string model_id() const override { return model_id_; }
 
   models::Florence2ModelImpl& model() { return *model_; }
+  const models::Florence2ModelImpl& model() const { return *model_; }
   const models::Tokenizer& tokenizer() const { return *tokenizer_; }
   const ImageProcessorConfig& processor() const { return processor_; }
   // Encoder input ids of a task tag's prompt (with the tokenizer's special tokens).
