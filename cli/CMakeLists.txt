@@ -12,5 +12,6 @@ add_executable(viper
   agent_commands.cc
   run_commands.cc
   bench_system.cc
+  explain_command.cc
 )
-target_link_libraries(viper PRIVATE viper_actor viper_agent viper_learner_training viper_models viper_env viper_env_service viper_captioner_service viper_florence_captioner viper_common nlohmann_json::nlohmann_json)
+target_link_libraries(viper PRIVATE -Wl,--no-as-needed protobuf::libprotobuf -Wl,--as-needed viper_actor viper_agent viper_learner_training viper_models viper_env viper_env_service viper_captioner_service viper_florence_captioner viper_common viper_explain viper_explain_report nlohmann_json::nlohmann_json)

@@ -37,6 +37,7 @@ int LearnerAudit(const Args& args);
 int Actor(const Args& args);
 int Cluster(const Args& args);
 int BenchSystem(const Args& args);
+int Explain(const Args& args);
 
 // Starts this binary (/proc/self/exe) with `argv` in its own process group, stdout and stderr
 // appended to `output_path`; returns the child's pid (-1 if fork failed).

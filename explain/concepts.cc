@@ -4,6 +4,7 @@
 
 #include "absl/container/flat_hash_map.h"
 #include "absl/strings/ascii.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "env/catalog.h"
 
@@ -76,6 +77,18 @@ std::vector<ConceptMention> FindConcepts(const std::string& caption) {
     if (!matched) ++i;
   }
   return out;
+}
+
+absl::StatusOr<ByteSpan> FindPhrase(const std::string& caption, const std::string& phrase) {
+  std::vector<std::string> want;
+  for (absl::string_view w : absl::StrSplit(phrase, ' ', absl::SkipEmpty())) want.push_back(Normalise(w));
+  const std::vector<ByteSpan> spans = SplitWords(caption);
+  std::vector<std::string> words;
+  for (const ByteSpan& s : spans) words.push_back(Normalise(absl::string_view(caption).substr(s.begin, s.end - s.begin)));
+  for (size_t i = 0; !want.empty() && i + want.size() <= words.size(); ++i) {
+    if (std::equal(want.begin(), want.end(), words.begin() + i)) return ByteSpan{spans[i].begin, spans[i + want.size() - 1].end};
+  }
+  return absl::NotFoundError(absl::StrCat("concept \"", phrase, "\" is not in the caption \"", caption, "\""));
 }
 
 ConceptTruth TruthOf(const env::Frame& frame, const std::string& type) {

@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/status/statusor.h"
 #include "env/renderer.h"
 #include "explain/explanation.h"
 #include "explain/token_spans.h"
@@ -22,6 +23,10 @@ struct ConceptMention {
 
 // Every mention of a known type, in caption order; longer names win ("desk lamp" over "lamp").
 std::vector<ConceptMention> FindConcepts(const std::string& caption);
+
+// The byte span of `phrase` (whole words, case-insensitive, trailing punctuation ignored) in
+// `caption`; an error quoting both when it is not there.
+absl::StatusOr<ByteSpan> FindPhrase(const std::string& caption, const std::string& phrase);
 
 // The drawn entities of `type` in `frame` (boxes and the union of their masks).
 ConceptTruth TruthOf(const env::Frame& frame, const std::string& type);

@@ -111,6 +111,24 @@ absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::De
     ranked.push_back({strength, &m});
   }
   std::stable_sort(ranked.begin(), ranked.end(), [](const auto& a, const auto& b) { return a.first > b.first; });
+  ConceptMention forced;
+  if (!options_.concept_phrase.empty()) {
+    ranked.clear();
+    absl::StatusOr<ByteSpan> span = FindPhrase(step->caption, options_.concept_phrase);
+    if (span.ok()) {
+      const std::vector<ByteSpan> words = SplitWords(step->caption);
+      forced.span = *span;
+      forced.type = absl::AsciiStrToLower(options_.concept_phrase);
+      for (const ConceptMention& m : mentions) {
+        if (m.span.begin == span->begin) forced = m;  // a known type: its count and truth
+      }
+      for (size_t w = 0; w < words.size(); ++w) {
+        if (words[w].begin == span->begin) forced.first_word = static_cast<int>(w);
+        if (words[w].end == span->end) forced.num_words = static_cast<int>(w) - forced.first_word + 1;
+      }
+      ranked.push_back({0, &forced});
+    }
+  }
   std::vector<std::string> done_types;
   for (const auto& [strength, m] : ranked) {
     if (static_cast<int>(step->concepts.size()) >= options_.key_concepts) break;
@@ -118,6 +136,9 @@ absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::De
     done_types.push_back(m->type);
     ConceptLocalisation c;
     c.concept_word = step->caption.substr(m->span.begin, m->span.end - m->span.begin);
+    while (!c.concept_word.empty() && absl::ascii_ispunct(static_cast<unsigned char>(c.concept_word.back()))) {
+      c.concept_word.pop_back();  // "bed," is shown as "bed" (the span keeps the comma's token)
+    }
     for (int w = m->first_word; w < m->first_word + m->num_words; ++w) c.word_score += step->words[w].score;
     VIPER_ASSIGN_OR_RETURN(PixelAttribution pa, AttributeCaptionSpanToPixels(*captioner_, image, options_.caption.task,
                                                                              step->caption, m->span, options_.ig));
@@ -202,6 +223,12 @@ absl::StatusOr<ExplainedEpisode> Explainer::Explain(env::Split split, int game_i
     episode.steps.push_back(std::move(step));
   }
   episode.won = household.won();
+  if (!options_.concept_phrase.empty() &&
+      std::none_of(episode.steps.begin(), episode.steps.end(), [](const ExplainedStep& st) { return !st.concepts.empty(); })) {
+    return absl::NotFoundError(absl::StrCat("concept \"", options_.concept_phrase, "\" is not in any of the ",
+                                            episode.steps.size(), " captions of ", episode.split, " game ", game_index,
+                                            episode.steps.empty() ? "" : absl::StrCat(" (first: \"", episode.steps[0].caption, "\")")));
+  }
   return episode;
 }
 

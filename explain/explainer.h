@@ -24,6 +24,9 @@ namespace viper::explain {
 struct ExplainOptions {
   models::IgOptions ig;          // 50 Gauss-Legendre steps by default (METHOD.md)
   int key_concepts = 2;          // concepts localised per step (the strongest object mentions)
+  // When set: localise this concept (a caption phrase, e.g. "apple") at every step whose caption
+  // has it, instead of the strongest mentions; an episode where no caption has it is an error.
+  std::string concept_phrase;
   bool baseline = true;          // also the image gradient of the action without the text step
   captioner::CaptionSettings caption;
   LocaliseOptions localise;
