@@ -4,7 +4,8 @@
 # frames, or cached in runs/captioner from an earlier run) and its precision/recall, the tiny
 # policy (Llama architecture, WordLevel tokenizer) trained by BC on captioned demonstrations, PPO
 # on the local cluster (captioning service + learner + 2 actors as processes), and the Table-1
-# evaluation on valid_unseen: expert, random, BC, BC+PPO.
+# evaluation on valid_unseen: expert, random, BC, BC+PPO; then an explanation report (HTML) of one
+# valid_unseen episode.
 # Usage: scripts/quickstart.sh [--smoke]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,43 +18,43 @@ VIPER=build/cli/viper
 if [ $SMOKE = 1 ]; then OUT=runs/quickstart-smoke; else OUT=runs/quickstart; fi
 mkdir -p "$OUT"
 
-echo "== [1/10] environment: valid_unseen statistics"
+echo "== [1/11] environment: valid_unseen statistics"
 $VIPER env stats --split valid_unseen
-echo "== [2/10] expert on valid_unseen (the OOD split)"
+echo "== [2/11] expert on valid_unseen (the OOD split)"
 $VIPER expert --split valid_unseen
-echo "== [3/10] expert demonstrations with frames"
+echo "== [3/11] expert demonstrations with frames"
 LIMIT=$([ $SMOKE = 1 ] && echo 12 || echo 600)
 $VIPER expert --split train --limit "$LIMIT" --out "$OUT/demos"
-echo "== [4/10] contact sheet of 16 frames"
+echo "== [4/11] contact sheet of 16 frames"
 $VIPER env contact-sheet --split valid_unseen --frames 16 --out "$OUT/contact_sheet.png"
 if [ $SMOKE = 1 ]; then
   CAPTIONER=$OUT/captioner; MINUTES=0.4; FRAMES=48; CAPTION_GAMES=200
 else
   CAPTIONER=runs/captioner; MINUTES=9; FRAMES=600; CAPTION_GAMES=2000
 fi
-echo "== [5/10] captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
+echo "== [5/11] captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
 if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then
   echo "using the captioner trained earlier ($CAPTIONER/training_info.json)"
 else
   $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES --games $CAPTION_GAMES
 fi
-echo "== [6/10] captioner: object-mention precision/recall on valid_unseen frames"
+echo "== [6/11] captioner: object-mention precision/recall on valid_unseen frames"
 $VIPER captioner eval --model "$CAPTIONER" --split valid_unseen --max-frames $FRAMES
-echo "== [7/10] policy: tiny Llama + WordLevel tokenizer from the environment's vocabulary, random init"
+echo "== [7/11] policy: tiny Llama + WordLevel tokenizer from the environment's vocabulary, random init"
 $VIPER policy init --out "$OUT/policy-init"
-echo "== [8/10] behavioural cloning on captioned demonstrations (best valid_seen epoch kept)"
+echo "== [8/11] behavioural cloning on captioned demonstrations (best valid_seen epoch kept)"
 if [ $SMOKE = 1 ]; then BC_FLAGS="--epochs 1 --eval-games 6"; else BC_FLAGS="--epochs 4 --minutes 6 --eval-games 40"; fi
 rm -rf "$OUT/bc"
 $VIPER learner bc --policy "$OUT/policy-init" --demos "$OUT/demos" --out "$OUT/bc" \
   --perception caption --captioner "$CAPTIONER" $BC_FLAGS
-echo "== [9/10] PPO on the local cluster: captioning service + learner + 2 actors (processes)"
+echo "== [9/11] PPO on the local cluster: captioning service + learner + 2 actors (processes)"
 if [ $SMOKE = 1 ]; then CONFIG=configs/quickstart-smoke.yaml; else CONFIG=configs/quickstart.yaml; fi
 RUN=runs/$(sed -n 's/^  name: *//p' "$CONFIG" | head -1)
 rm -rf "$RUN"   # a fresh PPO run on top of this BC policy (a crashed run resumes if not removed)
 $VIPER cluster --config "$CONFIG"
 PPO_CKPT=$(ls -d "$RUN"/checkpoints/ckpt-* | tail -1)
 $VIPER learner audit --run "$RUN"
-echo "== [10/10] evaluation on valid_unseen (greedy), laid out like the paper's Table 1"
+echo "== [10/11] evaluation on valid_unseen (greedy), laid out like the paper's Table 1"
 GAMES=$([ $SMOKE = 1 ] && echo 12 || echo 0)
 {
   $VIPER eval --agents expert,random --split valid_unseen --max-games $GAMES --json > "$OUT/eval_baselines.json"
@@ -79,4 +80,8 @@ table = "\n".join(lines)
 open(f"{out}/table.md", "w").write(table + "\n")
 print(table)
 PY
+echo "== [11/11] explanations: integrated gradients of the BC+PPO policy's decisions on valid_unseen game 0"
+EXPLAIN_STEPS=$([ $SMOKE = 1 ] && echo 3 || echo 0)
+$VIPER explain --checkpoint "$PPO_CKPT" --captioner "$CAPTIONER" --split valid_unseen --game 0 \
+  --max-steps $EXPLAIN_STEPS --out "$OUT/explain/valid_unseen-0"
 echo "quickstart: done in $(( $(date +%s) - start )) s; outputs in $OUT/"
