@@ -135,9 +135,10 @@ int Explain(const Args& args) {
         "explain --eval on %s: %d steps of %d games, %d visible concepts\n"
         "  text path (action -> words -> pixels): pointing %.3f, mean IoU %.3f\n"
         "  baseline (image gradient of the action): pointing %.3f, mean IoU %.3f\n"
-        "  completeness gap / |F(x) - F(x')|: words max %.2g, pixels max %.2g\n",
+        "  completeness gap / |F(x) - F(x')|: words median %.2g (%.0f %% within 1 %%), pixels median %.2g (%.0f %% within 1 %%)\n",
         split_name, scores.steps, scores.episodes, scores.visible_concepts, scores.pointing, scores.iou,
-        scores.baseline_pointing, scores.baseline_iou, scores.max_words_relative_gap, scores.max_pixels_relative_gap);
+        scores.baseline_pointing, scores.baseline_iou, scores.median_words_relative_gap, 100 * scores.words_within_1pct,
+        scores.median_pixels_relative_gap, 100 * scores.pixels_within_1pct);
   }
   return 0;
 }

@@ -235,6 +235,7 @@ absl::StatusOr<ExplainedEpisode> Explainer::Explain(env::Split split, int game_i
 ExplainScores ScoreExplanations(const std::vector<ExplainedEpisode>& episodes) {
   ExplainScores s;
   double words_gap_sum = 0, pixels_gap_sum = 0;
+  std::vector<double> words_gaps, pixels_gaps;
   for (const ExplainedEpisode& e : episodes) {
     ++s.episodes;
     s.wins += e.won ? 1 : 0;
@@ -242,6 +243,7 @@ ExplainScores ScoreExplanations(const std::vector<ExplainedEpisode>& episodes) {
       ++s.steps;
       const double wg = st.words_delta == 0 ? 0 : std::abs(st.words_completeness_gap) / std::abs(st.words_delta);
       words_gap_sum += wg;
+      words_gaps.push_back(wg);
       s.max_words_relative_gap = std::max(s.max_words_relative_gap, wg);
       s.perception_errors += st.verdict == Verdict::kPerceptionError;
       s.reasoning_errors += st.verdict == Verdict::kReasoningError;
@@ -249,6 +251,7 @@ ExplainScores ScoreExplanations(const std::vector<ExplainedEpisode>& episodes) {
         ++s.concepts;
         const double pg = c.delta == 0 ? 0 : std::abs(c.completeness_gap) / std::abs(c.delta);
         pixels_gap_sum += pg;
+        pixels_gaps.push_back(pg);
         s.max_pixels_relative_gap = std::max(s.max_pixels_relative_gap, pg);
         if (!c.truth.visible) continue;
         ++s.visible_concepts;
@@ -265,6 +268,18 @@ ExplainScores ScoreExplanations(const std::vector<ExplainedEpisode>& episodes) {
     s.baseline_pointing /= s.visible_concepts;
     s.baseline_iou /= s.visible_concepts;
   }
+  auto median = [](std::vector<double> v) {
+    if (v.empty()) return 0.0;
+    std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+    return v[v.size() / 2];
+  };
+  auto within = [](const std::vector<double>& v) {
+    return v.empty() ? 0.0 : static_cast<double>(std::count_if(v.begin(), v.end(), [](double g) { return g <= 0.01; })) / v.size();
+  };
+  s.median_words_relative_gap = median(words_gaps);
+  s.median_pixels_relative_gap = median(pixels_gaps);
+  s.words_within_1pct = within(words_gaps);
+  s.pixels_within_1pct = within(pixels_gaps);
   if (s.steps > 0) s.mean_words_relative_gap = words_gap_sum / s.steps;
   if (s.concepts > 0) s.mean_pixels_relative_gap = pixels_gap_sum / s.concepts;
   return s;
@@ -278,8 +293,16 @@ nlohmann::json ExplainScores::ToJson() const {
           {"visible_concepts", visible_concepts},
           {"text_path", {{"pointing_accuracy", pointing}, {"mean_iou", iou}}},
           {"baseline_action_gradient", {{"pointing_accuracy", baseline_pointing}, {"mean_iou", baseline_iou}}},
-          {"words_relative_gap", {{"max", max_words_relative_gap}, {"mean", mean_words_relative_gap}}},
-          {"pixels_relative_gap", {{"max", max_pixels_relative_gap}, {"mean", mean_pixels_relative_gap}}},
+          {"words_relative_gap",
+           {{"max", max_words_relative_gap},
+            {"mean", mean_words_relative_gap},
+            {"median", median_words_relative_gap},
+            {"share_within_1pct", words_within_1pct}}},
+          {"pixels_relative_gap",
+           {{"max", max_pixels_relative_gap},
+            {"mean", mean_pixels_relative_gap},
+            {"median", median_pixels_relative_gap},
+            {"share_within_1pct", pixels_within_1pct}}},
           {"perception_errors", perception_errors},
           {"reasoning_errors", reasoning_errors}};
 }

@@ -60,8 +60,10 @@ struct ExplainScores {
   int concepts = 0, visible_concepts = 0;
   double pointing = 0, iou = 0;                    // text path (mean over visible concepts)
   double baseline_pointing = 0, baseline_iou = 0;  // baseline on the same concepts
-  double max_words_relative_gap = 0, mean_words_relative_gap = 0;
-  double max_pixels_relative_gap = 0, mean_pixels_relative_gap = 0;
+  // |completeness gap| / |F(x) - F(x')|: max, mean, median, and the share of attributions <= 1 %.
+  double max_words_relative_gap = 0, mean_words_relative_gap = 0, median_words_relative_gap = 0, words_within_1pct = 0;
+  double max_pixels_relative_gap = 0, mean_pixels_relative_gap = 0, median_pixels_relative_gap = 0,
+         pixels_within_1pct = 0;
   int perception_errors = 0, reasoning_errors = 0;
   nlohmann::json ToJson() const;
 };

@@ -280,8 +280,19 @@ cv::Mat OverlayHeatmap(const cv::Mat& rgb, const cv::Mat& heatmap, double alpha)
   cv::applyColorMap(gray, colours, cv::COLORMAP_JET);  // BGR
   cv::cvtColor(colours, colours, cv::COLOR_BGR2RGB);
   alpha = std::clamp(std::isfinite(alpha) ? alpha : 0.5, 0.0, 1.0);
-  cv::Mat out;
-  cv::addWeighted(frame, 1.0 - alpha, colours, alpha, 0.0, out);
+  // Per-pixel opacity grows with the heat, so cold areas keep the frame's own colours instead of a
+  // uniform blue tint (people read the picture and the hot spots at once).
+  cv::Mat out(frame.size(), CV_8UC3);
+  for (int y = 0; y < frame.rows; ++y) {
+    const auto* f = frame.ptr<cv::Vec3b>(y);
+    const auto* c = colours.ptr<cv::Vec3b>(y);
+    const float* h = scaled.ptr<float>(y);
+    auto* o = out.ptr<cv::Vec3b>(y);
+    for (int x = 0; x < frame.cols; ++x) {
+      const double a = alpha * std::sqrt(std::clamp(static_cast<double>(h[x]), 0.0, 1.0));
+      for (int k = 0; k < 3; ++k) o[x][k] = cv::saturate_cast<uchar>((1 - a) * f[x][k] + a * c[x][k]);
+    }
+  }
   return out;
 }
 

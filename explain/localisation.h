@@ -53,7 +53,8 @@ double BoxIoU(const cv::Rect& a, const cv::Rect& b);
 bool PointingHit(const cv::Mat& heatmap, const std::vector<cv::Rect>& boxes);
 
 // For people: the frame (CV_8UC3 RGB; gray or RGBA are converted) blended with a jet colormap of
-// the heatmap (resized to the frame if needed), alpha in [0, 1] the colormap's weight. RGB
+// the heatmap (resized to the frame if needed); a pixel's colormap weight is alpha * sqrt(heat),
+// so cold areas show the frame unchanged. RGB
 // CV_8UC3 (a copy of the frame when the heatmap is empty); empty when the frame is empty or of
 // another type.
 cv::Mat OverlayHeatmap(const cv::Mat& rgb, const cv::Mat& heatmap, double alpha = 0.5);

@@ -224,10 +224,11 @@ TEST(OverlayHeatmapTest, SizeTypeAndBlend) {
   ASSERT_EQ(overlay.size(), frame.size());
   EXPECT_GT(cv::norm(overlay, frame, cv::NORM_L1), 0);
   EXPECT_EQ(cv::norm(OverlayHeatmap(frame, coarse, 0.0), frame, cv::NORM_INF), 0);
-  // Full weight on the colormap: a zero heatmap is jet's dark blue everywhere (RGB order).
-  const cv::Mat all_colour = OverlayHeatmap(frame, cv::Mat::zeros(10, 10, CV_32FC1), 1.0);
-  const cv::Vec3b pixel = all_colour.at<cv::Vec3b>(0, 0);
-  EXPECT_GT(pixel[2], pixel[0]);
+  // Opacity follows the heat: cold pixels keep the frame's colour, the hottest take jet's red.
+  const cv::Mat full = OverlayHeatmap(frame, coarse, 1.0);
+  EXPECT_EQ(full.at<cv::Vec3b>(0, 0), frame.at<cv::Vec3b>(0, 0));
+  const cv::Vec3b hot = full.at<cv::Vec3b>(frame.rows / 2 + frame.rows / 20, frame.cols / 2 + frame.cols / 20);
+  EXPECT_GT(hot[0], hot[2]);  // RGB: more red than blue
   EXPECT_TRUE(OverlayHeatmap(cv::Mat(), coarse).empty());
 }
 
