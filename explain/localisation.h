@@ -53,7 +53,7 @@ double BoxIoU(const cv::Rect& a, const cv::Rect& b);
 bool PointingHit(const cv::Mat& heatmap, const std::vector<cv::Rect>& boxes);
 
 // For people: the frame (CV_8UC3 RGB; gray or RGBA are converted) blended with a jet colormap of
-// the heatmap (resized to the frame if needed); a pixel's colormap weight is alpha * sqrt(heat),
+// the heatmap (resized to the frame if needed); a pixel's colormap weight is alpha * heat,
 // so cold areas show the frame unchanged. RGB
 // CV_8UC3 (a copy of the frame when the heatmap is empty); empty when the frame is empty or of
 // another type.

@@ -217,7 +217,7 @@ cv::Mat HeatmapPicture(const cv::Mat& rgb, const cv::Mat& heatmap,
                        const std::vector<Region>& regions, const cv::Scalar& colour,
                        const std::vector<cv::Rect>& truth_boxes) {
   const int k = UpscaleFactor(rgb);
-  cv::Mat img = Upscaled(OverlayHeatmap(rgb, heatmap, 0.5), k);
+  cv::Mat img = Upscaled(OverlayHeatmap(rgb, heatmap, 0.75), k);
   for (const cv::Rect& b : truth_boxes) DrawDashedBox(img, Scaled(b, k), kTruthColour);
   return DrawRegions(img, ScaledRegions(regions, k), colour, 2);
 }
