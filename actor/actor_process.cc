@@ -155,7 +155,9 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
       [&](rl::Episode e) -> absl::Status {
         ++finished;
         won += e.won;
-        sent_steps_since_version += static_cast<int64_t>(e.steps.size());
+        // Only episodes the learner can still use count towards this version's share; with
+        // max_policy_lag 0 an episode begun under the previous version does not.
+        if (version - e.policy_version <= c.max_policy_lag) sent_steps_since_version += static_cast<int64_t>(e.steps.size());
         episodes_f->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
         // Backpressure: a full outbox (learner away) pauses acting instead of dropping episodes.
         while (true) {

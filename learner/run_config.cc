@@ -45,7 +45,7 @@ nlohmann::json RunConfig::TrainingFingerprint() const {
 int RunConfig::ActorStepsPerVersion() const {
   if (steps_per_version != 0) return steps_per_version;
   const int n = std::max(1, actors);
-  return std::max(1, static_cast<int>(1.25 * steps_per_update / n + 0.999));
+  return std::max(1, (steps_per_update + n - 1) / n);
 }
 
 absl::Status RunConfig::Validate() const {

@@ -44,9 +44,10 @@ struct RunConfig {
   int envs_per_actor = 4;
   std::string actor_split = "train";
   int actor_metrics_port_base = 0;  // actor i serves /metrics on base + i; 0 = off
-  // Steps an actor takes with one policy version before it waits for the next: keeps actors from
-  // producing episodes the learner would drop as stale. 0: 1.25 x steps_per_update / actors;
-  // -1: never wait.
+  // Usable steps (of episodes within max_policy_lag of the actor's version) an actor sends with
+  // one policy version before it waits for the next: keeps actors from producing episodes the
+  // learner would drop as stale. 0: ceil(steps_per_update / actors), exactly what one update
+  // consumes (a surplus only ages into stale episodes); -1: never wait.
   int steps_per_version = 0;
   int ActorStepsPerVersion() const;
   // env:

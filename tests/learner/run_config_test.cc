@@ -149,16 +149,16 @@ TEST_F(RunConfigTest, EnvSectionIsHonoured) {
 }
 
 TEST_F(RunConfigTest, ActorStepsPerVersion) {
-  // 0 (the default): ceil(1.25 x steps_per_update / actors), at least 1.
+  // 0 (the default): ceil(steps_per_update / actors), at least 1.
   RunConfig c;  // 400 steps per update, 2 actors
-  EXPECT_EQ(c.ActorStepsPerVersion(), 250);
-  c.actors = 3;  // 166.7 rounds up
-  EXPECT_EQ(c.ActorStepsPerVersion(), 167);
+  EXPECT_EQ(c.ActorStepsPerVersion(), 200);
+  c.actors = 3;  // 133.3 rounds up
+  EXPECT_EQ(c.ActorStepsPerVersion(), 134);
   c.steps_per_update = 100;
-  c.actors = 4;  // 31.25
-  EXPECT_EQ(c.ActorStepsPerVersion(), 32);
+  c.actors = 8;  // 12.5
+  EXPECT_EQ(c.ActorStepsPerVersion(), 13);
   c.actors = 0;  // no actors: treated as one
-  EXPECT_EQ(c.ActorStepsPerVersion(), 125);
+  EXPECT_EQ(c.ActorStepsPerVersion(), 100);
   c.steps_per_update = 1;
   c.actors = 256;
   EXPECT_EQ(c.ActorStepsPerVersion(), 1);  // never 0
