@@ -83,16 +83,18 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
                                                               "One batched scoring pass (all envs).",
                                                               ExponentialBuckets(0.0005, 2, 16)));
   std::unique_ptr<MetricsHttpServer> http;
-  if (c.actor_metrics_port_base > 0) {
-    VIPER_ASSIGN_OR_RETURN(http, MetricsHttpServer::Start(&registry,
-                                                          absl::StrCat("127.0.0.1:", c.actor_metrics_port_base + o.index)));
+  const int metrics_port = o.metrics_port > 0 ? o.metrics_port
+                           : c.actor_metrics_port_base > 0 ? c.actor_metrics_port_base + o.index
+                                                           : 0;
+  if (metrics_port > 0) {
+    VIPER_ASSIGN_OR_RETURN(http, MetricsHttpServer::Start(&registry, absl::StrCat(c.bind_host, ":", metrics_port)));
   }
 
   agent::PolicyOptions po;
   po.normalisation = c.normalisation == "sum" ? models::ScoreNormalisation::kSum : models::ScoreNormalisation::kTokenMean;
   VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));
 
-  auto channel = CreateLearnerChannel(absl::StrCat("127.0.0.1:", c.learner_port));
+  auto channel = CreateLearnerChannel(absl::StrCat(c.learner_host, ":", c.learner_port));
   WeightWatcherOptions wo;
   wo.auth_token = c.auth_token;
   wo.actor_id = actor_id;
@@ -116,7 +118,7 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
     co.max_retries = 20;
     co.deadline = absl::Seconds(120);
     caption_client = std::make_unique<captioner::CaptionClient>(
-        grpc::CreateChannel(absl::StrCat("127.0.0.1:", c.captioner_port), grpc::InsecureChannelCredentials()), co);
+        grpc::CreateChannel(absl::StrCat(c.captioner_host, ":", c.captioner_port), grpc::InsecureChannelCredentials()), co);
     base_describer = agent::MakeServiceDescriber(caption_client.get(), captioner::CaptionSettings());
   } else if (c.perception == "text_oracle") {
     base_describer = agent::MakeTextOracleDescriber();

@@ -17,6 +17,8 @@ struct ActorProcessOptions {
   int index = 0;
   uint64_t incarnation = 0;  // 0: drawn at start (time + random device)
   int64_t max_episodes = 0;  // 0: until stopped
+  // /metrics port; 0 = actors.metrics_port_base + index (one machine), e.g. 9480 on every pod.
+  int metrics_port = 0;
   std::atomic<bool>* stop = nullptr;
   std::function<void(const std::string&)> progress;
 };

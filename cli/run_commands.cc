@@ -69,6 +69,7 @@ int Actor(const Args& args) {
   p.AddRequired("config", "run config (YAML)");
   p.AddInt("index", 0, "actor index (its id is actor-<index>)");
   p.AddInt("episodes", 0, "stop after this many episodes (0 = until stopped)");
+  p.AddInt("metrics-port", 0, "/metrics port (0 = actors.metrics_port_base + index; one port per pod on Kubernetes)");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   auto config = learner::LoadRunConfig(p.GetString("config"));
@@ -77,6 +78,7 @@ int Actor(const Args& args) {
   actor::ActorProcessOptions o;
   o.index = static_cast<int>(p.GetInt("index"));
   o.max_episodes = p.GetInt("episodes");
+  o.metrics_port = static_cast<int>(p.GetInt("metrics-port"));
   o.stop = &g_stop;
   o.progress = Print;
   if (auto s = actor::RunActor(*config, o); !s.ok()) return Fail(s);
@@ -157,7 +159,8 @@ int Cluster(const Args& args) {
   if (config->perception == "caption") {
     Child c{"captioner", {"viper", "captioner", "serve", "--model", config->captioner_model, "--port",
                           absl::StrCat(config->captioner_port), "--max-batch", absl::StrCat(config->captioner_max_batch),
-                          "--max-wait-ms", absl::StrCat(config->captioner_max_wait_ms), "--metrics-address", ""}};
+                          "--max-wait-ms", absl::StrCat(config->captioner_max_wait_ms), "--address", config->bind_host,
+                          "--metrics-address", ""}};
     if (!token_file.empty()) c.argv.insert(c.argv.end(), {"--auth-token-file", token_file});
     c.restart_on_exit = true;
     children.push_back(c);

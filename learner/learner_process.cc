@@ -120,7 +120,7 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
   std::unique_ptr<Collective> collective;
   if (c.ranks > 1) {
     const int store_port = o.store_port > 0 ? o.store_port : c.learner_port + 1;
-    VIPER_ASSIGN_OR_RETURN(collective, Collective::Connect(o.store_address, store_port, o.rank, c.ranks));
+    VIPER_ASSIGN_OR_RETURN(collective, Collective::Connect(o.store_address.empty() ? c.learner_host : o.store_address, store_port, o.rank, c.ranks));
     say(absl::StrFormat("learner rank %d: joined %d ranks (Gloo)", o.rank, c.ranks));
   }
   std::function<void(torch::Tensor&)> all_reduce;
@@ -152,14 +152,14 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
   rl::WeightPublisher publisher;
   VIPER_RETURN_IF_ERROR(publisher.Publish(agent::ExportWeights(*policy, state.policy_version)));
   rl::LearnerServerOptions so;
-  so.address = absl::StrCat("127.0.0.1:", c.learner_port);
+  so.address = absl::StrCat(c.bind_host, ":", c.learner_port);
   so.auth_token = c.auth_token;
   so.intake = intake.get();
   so.publisher = &publisher;
   VIPER_ASSIGN_OR_RETURN(auto server, rl::StartLearnerServer(so));
   std::unique_ptr<MetricsHttpServer> http;
   if (c.learner_metrics_port > 0) {
-    VIPER_ASSIGN_OR_RETURN(http, MetricsHttpServer::Start(&registry, absl::StrCat("127.0.0.1:", c.learner_metrics_port)));
+    VIPER_ASSIGN_OR_RETURN(http, MetricsHttpServer::Start(&registry, absl::StrCat(c.bind_host, ":", c.learner_metrics_port)));
   }
   say(absl::StrFormat("learner: serving on %s, version %d, %d pending episodes from the log", so.address,
                       state.policy_version, intake->pending()));

@@ -15,7 +15,7 @@ namespace viper::learner {
 
 struct LearnerProcessOptions {
   int rank = 0;
-  std::string store_address = "127.0.0.1";  // c10d TCPStore host (rank 0 listens)
+  std::string store_address;  // c10d TCPStore host (rank 0 listens); empty = the config's learner.host
   int store_port = 0;                       // 0: learner_port + 1
   std::atomic<bool>* stop = nullptr;        // set by SIGTERM/SIGINT: checkpoint and return
   std::function<void(const std::string&)> progress;

@@ -71,6 +71,12 @@ absl::Status RunConfig::Validate() const {
   if (envs_per_actor < 1 || envs_per_actor > 256) return bad("actors.envs_per_actor must be 1..256");
   for (int port : {captioner_port, learner_port}) if (port < 1 || port > 65535) return bad("ports must be 1..65535");
   if (threads < 1) return bad("run.threads must be >= 1");
+  for (const auto& [key, host] : {std::pair<const char*, const std::string*>{"run.bind", &bind_host},
+                                  {"learner.host", &learner_host}, {"captioner.host", &captioner_host}}) {
+    if (host->empty() || host->find_first_of(" /:\t") != std::string::npos) {
+      return bad(absl::StrCat(key, " must be a host name or IPv4 address without a port, got \"", *host, "\""));
+    }
+  }
   return env.Validate();
 }
 
@@ -84,12 +90,14 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
   }
   const std::map<std::string, std::map<std::string, Setter>> sections = {
       {"run", {{"name", Bind(&c.name)}, {"dir", Bind(&c.runs_dir)}, {"seed", Bind(&c.seed)},
-               {"auth_token", Bind(&c.auth_token)}, {"threads", Bind(&c.threads)}}},
+               {"auth_token", Bind(&c.auth_token)}, {"threads", Bind(&c.threads)},
+               {"bind", Bind(&c.bind_host)}}},
       {"policy", {{"base", Bind(&c.policy_base)}, {"init", Bind(&c.policy_init)},
                   {"normalisation", Bind(&c.normalisation)}, {"perception", Bind(&c.perception)}}},
       {"captioner", {{"model", Bind(&c.captioner_model)}, {"port", Bind(&c.captioner_port)},
+                     {"host", Bind(&c.captioner_host)},
                      {"max_batch", Bind(&c.captioner_max_batch)}, {"max_wait_ms", Bind(&c.captioner_max_wait_ms)}}},
-      {"learner", {{"port", Bind(&c.learner_port)}, {"ranks", Bind(&c.ranks)}, {"updates", Bind(&c.updates)},
+      {"learner", {{"port", Bind(&c.learner_port)}, {"host", Bind(&c.learner_host)}, {"ranks", Bind(&c.ranks)}, {"updates", Bind(&c.updates)},
                    {"steps_per_update", Bind(&c.steps_per_update)}, {"max_policy_lag", Bind(&c.max_policy_lag)},
                    {"checkpoint_every", Bind(&c.checkpoint_every)}, {"keep_checkpoints", Bind(&c.keep_checkpoints)},
                    {"metrics_port", Bind(&c.learner_metrics_port)}}},

@@ -18,6 +18,9 @@ struct RunConfig {
   std::string runs_dir = "runs";  // the run lives in <runs_dir>/<name>/
   uint64_t seed = 1;
   std::string auth_token;  // shared token of every service (also $VIPER_AUTH_TOKEN)
+  // Host every server of a process listens on (gRPC and /metrics): 127.0.0.1 keeps a local run
+  // private; 0.0.0.0 (or the pod's address) when actors and learners run on different machines.
+  std::string bind_host = "127.0.0.1";
   // policy:
   std::string policy_base;       // Hugging Face folder of the base model
   std::string policy_init;       // checkpoint (adapter + value head) to start from; may be empty
@@ -26,10 +29,13 @@ struct RunConfig {
   // captioner:
   std::string captioner_model = "runs/captioner";
   int captioner_port = 50071;
+  std::string captioner_host = "127.0.0.1";  // where actors reach the captioning service
   int captioner_max_batch = 16;
   int captioner_max_wait_ms = 5;
   // learner:
   int learner_port = 50070;
+  // Where actors reach rank 0's LearnerService and other ranks its c10d store (learner_port + 1).
+  std::string learner_host = "127.0.0.1";
   int ranks = 1;
   int updates = 20;
   int steps_per_update = 400;

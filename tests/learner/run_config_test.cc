@@ -8,6 +8,8 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include "absl/strings/str_cat.h"
+
 namespace viper::learner {
 namespace {
 
@@ -66,18 +68,47 @@ TEST_F(RunConfigTest, Defaults) {
   EXPECT_TRUE(c->env.render);
   EXPECT_EQ(c->learner_port, 50070);
   EXPECT_EQ(c->captioner_port, 50071);
+  EXPECT_EQ(c->bind_host, "127.0.0.1");  // a local run stays private by default
+  EXPECT_EQ(c->learner_host, "127.0.0.1");
+}
+
+TEST_F(RunConfigTest, ShippedConfigsParse) {
+  const char* root = std::getenv("VIPER_SOURCE_DIR");
+  ASSERT_NE(root, nullptr) << "ctest sets VIPER_SOURCE_DIR";
+  int seen = 0;
+  for (const char* name : {"quickstart.yaml", "quickstart-smoke.yaml", "bench-system.yaml",
+                           "paper-florence2-mistral7b.yaml", "cluster-k8s.yaml"}) {
+    auto c = LoadRunConfig(absl::StrCat(root, "/configs/", name));
+    EXPECT_TRUE(c.ok()) << name << ": " << c.status();
+    seen += c.ok();
+  }
+  EXPECT_EQ(seen, 5);
+  auto k8s = LoadRunConfig(absl::StrCat(root, "/configs/cluster-k8s.yaml"));
+  ASSERT_TRUE(k8s.ok());
+  EXPECT_EQ(k8s->bind_host, "0.0.0.0");
+  EXPECT_EQ(k8s->learner_host, "viper-learner-0.viper-learner");
+}
+
+TEST_F(RunConfigTest, HostWithAPortIsRefusedNamingTheKey) {
+  auto c = Parse("learner: {host: \"learner:50070\"}\n");
+  ASSERT_FALSE(c.ok());
+  EXPECT_THAT(std::string(c.status().message()), HasSubstr("learner.host must be a host name"));
+  EXPECT_FALSE(Parse("run: {bind: \"\"}\n").ok());
 }
 
 TEST_F(RunConfigTest, EveryValueIsRead) {
   auto c = Parse(
-      "run: {name: exp1, dir: /tmp/runs, seed: 7, threads: 2, auth_token: secret}\n"
+      "run: {name: exp1, dir: /tmp/runs, seed: 7, threads: 2, auth_token: secret, bind: 0.0.0.0}\n"
       "learner: {ranks: 2, updates: 3, steps_per_update: 64, max_policy_lag: 0, checkpoint_every: 2,\n"
-      "          keep_checkpoints: 1, port: 6000, metrics_port: 9100}\n"
+      "          keep_checkpoints: 1, port: 6000, metrics_port: 9100, host: learner-0.viper}\n"
       "ppo: {epochs: 2, minibatch_size: 16, clip: 0.1, gamma: 0.95, lambda: 0.9, learning_rate: 3e-5,\n"
       "      normalise_advantages: false}\n"
       "actors: {count: 3, envs_per_actor: 8, split: valid_seen, steps_per_version: -1}\n"
-      "captioner: {model: runs/cap, port: 6001, max_batch: 4, max_wait_ms: 2}\n");
+      "captioner: {model: runs/cap, port: 6001, max_batch: 4, max_wait_ms: 2, host: 10.0.0.7}\n");
   ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->bind_host, "0.0.0.0");
+  EXPECT_EQ(c->learner_host, "learner-0.viper");
+  EXPECT_EQ(c->captioner_host, "10.0.0.7");
   EXPECT_EQ(c->run_dir(), "/tmp/runs/exp1");
   EXPECT_EQ(c->seed, 7u);
   EXPECT_EQ(c->threads, 2);
