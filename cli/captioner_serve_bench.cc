@@ -7,6 +7,8 @@
 #include <iostream>
 #include <thread>
 
+#include <torch/torch.h>
+
 #include "absl/strings/str_format.h"
 #include "absl/strings/strip.h"
 #include "captioner_service/caption_client.h"
@@ -24,7 +26,7 @@ namespace {
 
 void AddServerFlags(ArgParser& p) {
   p.AddInt("max-batch", 16, "images per model call");
-  p.AddInt("max-wait-ms", 3, "wait after the first queued image before running a partial batch");
+  p.AddInt("max-wait-ms", 8, "wait after the first queued image before running a partial batch (8: 16 closed-loop clients refill a batch within it on 2 busy cores; 3 ms left batches part-empty)");
   p.AddInt("queue", 256, "queued images before RESOURCE_EXHAUSTED");
   p.AddInt("cache", 16384, "captions kept in the LRU cache (0 = off)");
 }
@@ -100,10 +102,13 @@ int BenchCaptioner(const Args& args) {
   p.AddString("model", "runs/captioner", "captioner model folder");
   p.AddInt("frames", 96, "distinct valid_unseen frames to caption");
   p.AddInt("clients", 16, "concurrent service clients");
+  p.AddInt("threads", 1, "torch threads (1 leaves the other core to gRPC; both modes use the same)");
+  p.AddInt("trials", 3, "runs of each mode, interleaved; the medians are reported");
   p.AddBool("json", "print JSON");
   AddServerFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
+  torch::set_num_threads(static_cast<int>(std::max<int64_t>(1, p.GetInt("threads"))));
   auto loaded = captioner::FlorenceCaptioner::Load(p.GetString("model"));
   if (!loaded.ok()) return Fail(loaded.status());
   std::shared_ptr<captioner::FlorenceCaptioner> cap(std::move(*loaded));
@@ -125,11 +130,6 @@ int BenchCaptioner(const Args& args) {
     }
     return n / std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   };
-  auto b1 = in_process(1);
-  if (!b1.ok()) return Fail(b1.status());
-  auto b16 = in_process(16);
-  if (!b16.ok()) return Fail(b16.status());
-
   auto options = ServerOptionsFromFlags(p);
   if (!options.ok()) return Fail(options.status());
   options->cache_capacity = 0;  // every request reaches the model
@@ -137,22 +137,40 @@ int BenchCaptioner(const Args& args) {
   if (!server.ok()) return Fail(server.status());
   const std::string target = absl::StrCat("127.0.0.1:", (*server)->port());
   const int clients = static_cast<int>(std::max<int64_t>(1, p.GetInt("clients")));
-  std::atomic<size_t> next{0};
   std::atomic<int> errors{0};
-  const auto start = std::chrono::steady_clock::now();
-  std::vector<std::thread> threads;
-  for (int c = 0; c < clients; ++c) {
-    threads.emplace_back([&] {
-      captioner::CaptionClient client(captioner::CreateCaptionChannel(target));
-      for (size_t i = next++; i < n; i = next++) {
-        auto r = client.Caption({(*frames)[i].image}, settings);
-        if (!r.ok()) ++errors;
-      }
-    });
+  auto through_service = [&]() -> double {
+    std::atomic<size_t> next{0};
+    const auto start = std::chrono::steady_clock::now();
+    std::vector<std::thread> threads;
+    for (int c = 0; c < clients; ++c) {
+      threads.emplace_back([&] {
+        captioner::CaptionClient client(captioner::CreateCaptionChannel(target));
+        for (size_t i = next++; i < n; i = next++) {
+          auto r = client.Caption({(*frames)[i].image}, settings);
+          if (!r.ok()) ++errors;
+        }
+      });
+    }
+    for (auto& t : threads) t.join();
+    return n / std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  };
+  // Interleaved trials, so a neighbour's burst of load on the shared cores hits every mode alike.
+  std::vector<double> b1s, b16s, services;
+  for (int64_t t = 0; t < std::max<int64_t>(1, p.GetInt("trials")); ++t) {
+    auto b1 = in_process(1);
+    if (!b1.ok()) return Fail(b1.status());
+    auto b16 = in_process(16);
+    if (!b16.ok()) return Fail(b16.status());
+    b1s.push_back(*b1);
+    b16s.push_back(*b16);
+    services.push_back(through_service());
   }
-  for (auto& t : threads) t.join();
-  const double service_rate = n / std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   (*server)->Shutdown();
+  auto median = [](std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    return v[v.size() / 2];
+  };
+  const double b1 = median(b1s), b16 = median(b16s), service_rate = median(services);
 
   // Cache hits: the same frame again and again against a caching server.
   options->cache_capacity = 1024;
@@ -172,10 +190,11 @@ int BenchCaptioner(const Args& args) {
     }
   }
   json out = {{"model", p.GetString("model")}, {"model_id", cap->model_id()}, {"frames", n},
-              {"in_process_batch1_captions_per_s", *b1}, {"in_process_batch16_captions_per_s", *b16},
+              {"in_process_batch1_captions_per_s", b1}, {"in_process_batch16_captions_per_s", b16},
               {"service_captions_per_s", service_rate}, {"service_clients", clients},
               {"service_errors", errors.load()},
-              {"service_over_in_process_batch16", service_rate / *b16},
+              {"service_over_in_process_batch16", service_rate / b16}, {"trials", b1s.size()},
+              {"threads", torch::get_num_threads()},
               {"cache_hit_rate", hits / 200.0}, {"cache_hit_latency_ms_p50", Percentile(hit_ms, 0.5)},
               {"cache_hit_latency_ms_p99", Percentile(hit_ms, 0.99)}};
   std::cout << out.dump(1) << "\n";
