@@ -104,6 +104,7 @@ int CaptionLoadTest(const Args& args) {
   p.AddInt("seed", 1, "seed for the clients' frame choices");
   p.AddString("target", "", "host:port of a running server; empty: start one in-process");
   p.AddString("auth-token-file", "", "with --target: file holding the bearer token");
+  p.AddInt("server-pid", 0, "with --target: sample this process's VmRSS (the server) instead of the client's");
   p.AddInt("max-batch", 16, "in-process server: images per batch");
   p.AddInt("max-wait-us", 3000, "in-process server: wait after the first queued image");
   p.AddInt("max-queue", 64, "in-process server: queued images before RESOURCE_EXHAUSTED");
@@ -175,14 +176,20 @@ int CaptionLoadTest(const Args& args) {
     token = *std::move(t);
   }
 
-  // Memory is sampled from before the first call to after the last.
+  // Memory is sampled from before the first call to after the last: of this process (the server
+  // runs in it without --target), or of --server-pid.
+  const int64_t server_pid = p.GetInt("server-pid");
+  const std::string status_file = server_pid > 0 ? absl::StrCat("/proc/", server_pid, "/status") : "/proc/self/status";
+  if (!target_flag.empty() && server_pid <= 0) {
+    std::cerr << "bench captioner-load: with --target and no --server-pid, rss_mib is this client process's\n";
+  }
   std::vector<double> rss_samples;
   absl::Notification stop_sampling;
   std::thread sampler([&] {
     do {
-      rss_samples.push_back(ResidentMiB());
+      rss_samples.push_back(ProcKbFieldMiB(status_file, "VmRSS:"));
     } while (!stop_sampling.WaitForNotificationWithTimeout(absl::Seconds(1)));
-    rss_samples.push_back(ResidentMiB());
+    rss_samples.push_back(ProcKbFieldMiB(status_file, "VmRSS:"));
   });
 
   std::vector<ClientTally> tallies(clients);
@@ -278,6 +285,7 @@ int CaptionLoadTest(const Args& args) {
                              {"p99", Percentile(total.ok_latency_ms, 0.99)},
                              {"max", Percentile(total.ok_latency_ms, 1.0)}};
   const double rss_max = *std::max_element(rss_samples.begin(), rss_samples.end());
+  report["rss_process"] = server_pid > 0 ? absl::StrCat("server pid ", server_pid) : std::string("this process");
   report["rss_mib"] = {{"start", rss_samples.front()},
                        {"end", rss_samples.back()},
                        {"max", rss_max},
