@@ -3,7 +3,9 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 
@@ -37,39 +39,75 @@ absl::StatusOr<std::string> ReadTextFile(const std::string& path) {
   return text;
 }
 
-// Temporary file + fsync + rename, so a reader never sees half a config.
-absl::Status WriteFileAtomically(const std::string& path, const std::string& contents) {
-  const std::string tmp = path + ".tmp";
-  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) {
-    int err = errno;
-    return absl::ErrnoToStatus(err, absl::StrCat("cannot create ", tmp));
+AtomicFileWriter::AtomicFileWriter(std::string path) : path_(std::move(path)), tmp_(path_ + ".tmp") {}
+
+AtomicFileWriter::~AtomicFileWriter() {
+  if (fd_ >= 0) {
+    ::close(fd_);
+    ::unlink(tmp_.c_str());
   }
-  const char* p = contents.data();
-  size_t left = contents.size();
-  while (left > 0) {
-    ssize_t n = ::write(fd, p, left);
+}
+
+absl::Status AtomicFileWriter::Open() {
+  fd_ = ::open(tmp_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd_ < 0) {
+    int err = errno;
+    return absl::ErrnoToStatus(err, absl::StrCat("cannot create ", tmp_));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status AtomicFileWriter::Write(const void* data, size_t size) {
+  if (fd_ < 0) return absl::FailedPreconditionError(absl::StrCat(tmp_, " is not open"));
+  const char* p = static_cast<const char*>(data);
+  while (size > 0) {
+    // Linux caps a single write near 2 GiB; loop over large tensors.
+    ssize_t n = ::write(fd_, p, std::min<size_t>(size, size_t{1} << 30));
     if (n < 0 && errno == EINTR) continue;
     if (n < 0) {
       int err = errno;
-      ::close(fd);
-      ::unlink(tmp.c_str());
-      return absl::ErrnoToStatus(err, absl::StrCat("cannot write ", tmp));
+      return absl::ErrnoToStatus(err, absl::StrCat("cannot write ", tmp_));
     }
     p += n;
-    left -= static_cast<size_t>(n);
-  }
-  if (::fsync(fd) != 0 || ::close(fd) != 0) {
-    int err = errno;
-    ::unlink(tmp.c_str());
-    return absl::ErrnoToStatus(err, absl::StrCat("cannot flush ", tmp));
-  }
-  if (::rename(tmp.c_str(), path.c_str()) != 0) {
-    int err = errno;
-    ::unlink(tmp.c_str());
-    return absl::ErrnoToStatus(err, absl::StrCat("cannot rename ", tmp, " to ", path));
+    size -= static_cast<size_t>(n);
   }
   return absl::OkStatus();
+}
+
+absl::Status AtomicFileWriter::Commit() {
+  if (fd_ < 0) return absl::FailedPreconditionError(absl::StrCat(tmp_, " is not open"));
+  if (::fsync(fd_) != 0) {
+    int err = errno;
+    return absl::ErrnoToStatus(err, absl::StrCat("cannot fsync ", tmp_));
+  }
+  const int fd = fd_;
+  fd_ = -1;
+  if (::close(fd) != 0) {
+    int err = errno;
+    ::unlink(tmp_.c_str());
+    return absl::ErrnoToStatus(err, absl::StrCat("cannot close ", tmp_));
+  }
+  if (::rename(tmp_.c_str(), path_.c_str()) != 0) {
+    int err = errno;
+    ::unlink(tmp_.c_str());
+    return absl::ErrnoToStatus(err, absl::StrCat("cannot rename ", tmp_, " to ", path_));
+  }
+  // Persist the rename itself; failure here leaves a complete file, so it is not an error.
+  const size_t slash = path_.rfind('/');
+  const std::string dir = slash == std::string::npos ? "." : slash == 0 ? "/" : path_.substr(0, slash);
+  const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (dfd >= 0) {
+    ::fsync(dfd);
+    ::close(dfd);
+  }
+  return absl::OkStatus();
+}
+
+absl::Status WriteFileAtomically(const std::string& path, const std::string& contents) {
+  AtomicFileWriter file(path);
+  if (absl::Status s = file.Open(); !s.ok()) return s;
+  if (absl::Status s = file.Write(contents.data(), contents.size()); !s.ok()) return s;
+  return file.Commit();
 }
 
 }  // namespace viper

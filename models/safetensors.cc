@@ -21,6 +21,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "common/file_io.h"
 #include "common/status_macros.h"
 
 #if !defined(__BYTE_ORDER__) || __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
@@ -134,77 +135,6 @@ absl::StatusOr<std::string> ReadSmallFile(const std::string& path, uint64_t max_
   ::close(fd);
   return out;
 }
-
-// Writes to path + ".tmp" and renames over path on Commit; an uncommitted file is removed.
-class AtomicFile {
- public:
-  explicit AtomicFile(std::string path) : path_(std::move(path)), tmp_(path_ + ".tmp") {}
-  ~AtomicFile() {
-    if (fd_ >= 0) {
-      ::close(fd_);
-      ::unlink(tmp_.c_str());
-    }
-  }
-  AtomicFile(const AtomicFile&) = delete;
-  AtomicFile& operator=(const AtomicFile&) = delete;
-
-  absl::Status Open() {
-    fd_ = ::open(tmp_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-    if (fd_ < 0) {
-      int err = errno;
-      return absl::ErrnoToStatus(err, absl::StrCat("cannot create ", tmp_));
-    }
-    return absl::OkStatus();
-  }
-
-  absl::Status Write(const void* data, size_t size) {
-    const char* p = static_cast<const char*>(data);
-    while (size > 0) {
-      // Linux caps a single write near 2 GiB; loop over large tensors.
-      ssize_t n = ::write(fd_, p, std::min<size_t>(size, size_t{1} << 30));
-      if (n < 0 && errno == EINTR) continue;
-      if (n < 0) {
-        int err = errno;
-        return absl::ErrnoToStatus(err, absl::StrCat("cannot write ", tmp_));
-      }
-      p += n;
-      size -= static_cast<size_t>(n);
-    }
-    return absl::OkStatus();
-  }
-
-  absl::Status Commit() {
-    if (::fsync(fd_) != 0) {
-      int err = errno;
-      return absl::ErrnoToStatus(err, absl::StrCat("cannot fsync ", tmp_));
-    }
-    int fd = fd_;
-    fd_ = -1;
-    if (::close(fd) != 0) {
-      int err = errno;
-      ::unlink(tmp_.c_str());
-      return absl::ErrnoToStatus(err, absl::StrCat("cannot close ", tmp_));
-    }
-    if (::rename(tmp_.c_str(), path_.c_str()) != 0) {
-      int err = errno;
-      ::unlink(tmp_.c_str());
-      return absl::ErrnoToStatus(err, absl::StrCat("cannot rename ", tmp_, " to ", path_));
-    }
-    // Persist the rename itself; failure here leaves a complete file, so it is not an error.
-    std::string dir = fs::path(path_).parent_path().string();
-    int dfd = ::open(dir.empty() ? "." : dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-    if (dfd >= 0) {
-      ::fsync(dfd);
-      ::close(dfd);
-    }
-    return absl::OkStatus();
-  }
-
- private:
-  std::string path_;
-  std::string tmp_;
-  int fd_ = -1;
-};
 
 template <typename Fn>
 absl::StatusOr<at::Tensor> TorchCall(absl::string_view what, Fn&& fn) {
@@ -619,7 +549,7 @@ absl::Status WriteSafetensors(const std::string& path,
   header_text.append((8 - header_text.size() % 8) % 8, ' ');
   const uint64_t header_len = header_text.size();
 
-  AtomicFile out(path);
+  AtomicFileWriter out(path);
   VIPER_RETURN_IF_ERROR(out.Open());
   VIPER_RETURN_IF_ERROR(out.Write(&header_len, 8));
   VIPER_RETURN_IF_ERROR(out.Write(header_text.data(), header_text.size()));
@@ -855,7 +785,7 @@ absl::Status WriteShardedSafetensors(const std::string& dir,
     return absl::InvalidArgumentError(
         absl::StrCat("tensor names for ", dir, " must be valid UTF-8: ", e.what()));
   }
-  AtomicFile out((fs::path(dir) / "model.safetensors.index.json").string());
+  AtomicFileWriter out((fs::path(dir) / "model.safetensors.index.json").string());
   VIPER_RETURN_IF_ERROR(out.Open());
   VIPER_RETURN_IF_ERROR(out.Write(text.data(), text.size()));
   return out.Commit();
