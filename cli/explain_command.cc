@@ -1,9 +1,9 @@
 // `viper explain`: plays an episode with a policy checkpoint reading the captioner, explains every
 // decision (integrated gradients action -> words -> pixels, masks, boxes, verdicts) and writes a
 // self-contained HTML report with JSON; `--eval` scores localisation over many steps instead.
-#include <iostream>
-
 #include <torch/torch.h>
+
+#include <iostream>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -19,25 +19,37 @@ namespace viper::cli {
 
 int Explain(const Args& args) {
   ArgParser p("explain",
-              "Plays one game greedily and explains each decision: integrated gradients from the chosen action to the "
-              "caption's words and from the key concepts to the pixels, watershed masks and boxes, and a perception / "
-              "reasoning verdict; writes DIR/report.html and DIR/report.json. With --eval, plays games until "
-              "--min-steps decisions and prints pointing-game accuracy and box IoU against the renderer's truth, "
+              "Plays one game greedily and explains each decision: integrated gradients from the "
+              "chosen action to the "
+              "caption's words and from the key concepts to the pixels, watershed masks and boxes, "
+              "and a perception / "
+              "reasoning verdict; writes DIR/report.html and DIR/report.json. With --eval, plays "
+              "games until "
+              "--min-steps decisions and prints pointing-game accuracy and box IoU against the "
+              "renderer's truth, "
               "next to the baseline image gradient of the action without the text step.");
-  p.AddString("checkpoint", "", "policy checkpoint folder (adapter + value head, and the base or its path)");
+  p.AddString("checkpoint", "",
+              "policy checkpoint folder (adapter + value head, and the base or its path)");
   p.AddString("base", "", "base policy folder, overriding the one the checkpoint names");
   p.AddString("captioner", "runs/captioner", "captioner folder (Hugging Face Florence-2 layout)");
   p.AddString("split", "valid_unseen", "train, valid_seen or valid_unseen");
   p.AddInt("game", 0, "game index in the split (the first game with --eval)");
-  p.AddString("out", "", "report folder (default runs/explain/<split>-<game>; with --eval, reports of the first "
-                         "--reports games go under it)");
+  p.AddString(
+      "out", "",
+      "report folder (default runs/explain/<split>-<game>; with --eval, reports of the first "
+      "--reports games go under it)");
   p.AddInt("ig-steps", 50, "integrated-gradients steps");
-  p.AddString("ig-method", "gausslegendre", "gausslegendre, riemann_left, riemann_right, riemann_middle, riemann_trapezoid");
+  p.AddString("ig-method", "gausslegendre",
+              "gausslegendre, riemann_left, riemann_right, riemann_middle, riemann_trapezoid");
   p.AddInt("ig-batch", 25, "scaled inputs per forward/backward pass");
   p.AddInt("concepts", 2, "key concepts localised per step");
-  p.AddString("concept", "", "localise this caption phrase (e.g. apple) wherever a caption has it, instead of the strongest concepts");
-  p.AddDouble("smooth-sigma", explain::LocaliseOptions().smooth_sigma, "Gaussian blur of the heatmap before thresholding (frame pixels)");
-  p.AddDouble("foreground-quantile", explain::LocaliseOptions().foreground_quantile, "heatmap quantile above which pixels may seed a region");
+  p.AddString("concept", "",
+              "localise this caption phrase (e.g. apple) wherever a caption has it, instead of the "
+              "strongest concepts");
+  p.AddDouble("smooth-sigma", explain::LocaliseOptions().smooth_sigma,
+              "Gaussian blur of the heatmap before thresholding (frame pixels)");
+  p.AddDouble("foreground-quantile", explain::LocaliseOptions().foreground_quantile,
+              "heatmap quantile above which pixels may seed a region");
   p.AddBool("no-baseline", "skip the baseline image gradient of the action");
   p.AddInt("max-steps", 0, "stop an episode after this many decisions (0 = the episode cap)");
   p.AddBool("eval", "score localisation over many steps instead of writing one report");
@@ -55,7 +67,8 @@ int Explain(const Args& args) {
   if (!split.ok()) return Fail(split.status());
   auto method = models::ParseIgMethod(p.GetString("ig-method"));
   if (!method.ok()) return Fail(method.status());
-  if (p.GetString("checkpoint").empty()) return Fail(absl::InvalidArgumentError("--checkpoint is required"));
+  if (p.GetString("checkpoint").empty())
+    return Fail(absl::InvalidArgumentError("--checkpoint is required"));
   if (p.GetInt("ig-steps") < 1) return Fail(absl::InvalidArgumentError("--ig-steps must be >= 1"));
 
   auto policy = agent::LoadPolicyCheckpoint(p.GetString("checkpoint"), p.GetString("base"));
@@ -75,7 +88,8 @@ int Explain(const Args& args) {
   o.env = *env_options;
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));
   const bool eval = p.GetBool("eval");
-  if (!p.GetBool("json") || eval) o.progress = [](const std::string& s) { std::cerr << s << std::endl; };
+  if (!p.GetBool("json") || eval)
+    o.progress = [](const std::string& s) { std::cerr << s << std::endl; };
   explain::Explainer explainer(policy->get(), cap->get(), o);
   const int first_game = static_cast<int>(p.GetInt("game"));
   const std::string split_name(env::SplitName(*split));
@@ -84,8 +98,9 @@ int Explain(const Args& args) {
     auto episode = explainer.Explain(*split, first_game);
     if (!episode.ok()) return Fail(episode.status());
     episode->policy = p.GetString("checkpoint");
-    const std::string out = p.GetString("out").empty() ? absl::StrCat("runs/explain/", split_name, "-", first_game)
-                                                       : p.GetString("out");
+    const std::string out = p.GetString("out").empty()
+                                ? absl::StrCat("runs/explain/", split_name, "-", first_game)
+                                : p.GetString("out");
     if (absl::Status s = explain::WriteReport(*episode, out); !s.ok()) return Fail(s);
     const explain::ExplainScores scores = explain::ScoreExplanations({*episode});
     if (p.GetBool("json")) {
@@ -93,10 +108,11 @@ int Explain(const Args& args) {
       j["report"] = out + "/report.html";
       std::cout << j.dump(1) << std::endl;
     } else {
-      std::cout << absl::StrFormat("explain: %s game %d \"%s\": %s in %d steps; %d perception and %d reasoning errors; "
-                                   "report %s/report.html\n",
-                                   split_name, first_game, episode->goal, episode->won ? "won" : "lost",
-                                   episode->steps.size(), scores.perception_errors, scores.reasoning_errors, out);
+      std::cout << absl::StrFormat(
+          "explain: %s game %d \"%s\": %s in %d steps; %d perception and %d reasoning errors; "
+          "report %s/report.html\n",
+          split_name, first_game, episode->goal, episode->won ? "won" : "lost",
+          episode->steps.size(), scores.perception_errors, scores.reasoning_errors, out);
     }
     return 0;
   }
@@ -112,14 +128,17 @@ int Explain(const Args& args) {
     episode->policy = p.GetString("checkpoint");
     steps += static_cast<int>(episode->steps.size());
     if (game - first_game < reports) {
-      if (absl::Status s = explain::WriteReport(*episode, absl::StrCat(out, "/", split_name, "-", game)); !s.ok()) {
+      if (absl::Status s =
+              explain::WriteReport(*episode, absl::StrCat(out, "/", split_name, "-", game));
+          !s.ok()) {
         return Fail(s);
       }
     }
     const explain::ExplainScores so_far = explain::ScoreExplanations({*episode});
-    std::cerr << absl::StrFormat("explain --eval: game %d: %d steps (%d in all), %d visible concepts, %.0f s\n", game,
-                                 episode->steps.size(), steps, so_far.visible_concepts,
-                                 absl::ToDoubleSeconds(absl::Now() - start));
+    std::cerr << absl::StrFormat(
+        "explain --eval: game %d: %d steps (%d in all), %d visible concepts, %.0f s\n", game,
+        episode->steps.size(), steps, so_far.visible_concepts,
+        absl::ToDoubleSeconds(absl::Now() - start));
     episodes.push_back(std::move(*episode));
   }
   const explain::ExplainScores scores = explain::ScoreExplanations(episodes);
@@ -135,10 +154,12 @@ int Explain(const Args& args) {
         "explain --eval on %s: %d steps of %d games, %d visible concepts\n"
         "  text path (action -> words -> pixels): pointing %.3f, mean IoU %.3f\n"
         "  baseline (image gradient of the action): pointing %.3f, mean IoU %.3f\n"
-        "  completeness gap / |F(x) - F(x')|: words median %.2g (%.0f %% within 1 %%), pixels median %.2g (%.0f %% within 1 %%)\n",
-        split_name, scores.steps, scores.episodes, scores.visible_concepts, scores.pointing, scores.iou,
-        scores.baseline_pointing, scores.baseline_iou, scores.median_words_relative_gap, 100 * scores.words_within_1pct,
-        scores.median_pixels_relative_gap, 100 * scores.pixels_within_1pct);
+        "  completeness gap / |F(x) - F(x')|: words median %.2g (%.0f %% within 1 %%), pixels "
+        "median %.2g (%.0f %% within 1 %%)\n",
+        split_name, scores.steps, scores.episodes, scores.visible_concepts, scores.pointing,
+        scores.iou, scores.baseline_pointing, scores.baseline_iou, scores.median_words_relative_gap,
+        100 * scores.words_within_1pct, scores.median_pixels_relative_gap,
+        100 * scores.pixels_within_1pct);
   }
   return 0;
 }

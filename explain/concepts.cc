@@ -55,13 +55,15 @@ int NumberWord(const std::string& w) {
 std::vector<ConceptMention> FindConcepts(const std::string& caption) {
   const std::vector<ByteSpan> spans = SplitWords(caption);
   std::vector<std::string> words;
-  for (const ByteSpan& s : spans) words.push_back(Normalise(absl::string_view(caption).substr(s.begin, s.end - s.begin)));
+  for (const ByteSpan& s : spans)
+    words.push_back(Normalise(absl::string_view(caption).substr(s.begin, s.end - s.begin)));
   std::vector<ConceptMention> out;
   size_t i = 0;
   while (i < words.size()) {
     bool matched = false;
     for (const auto& [seq, info] : KnownNames().names) {
-      if (i + seq.size() > words.size() || !std::equal(seq.begin(), seq.end(), words.begin() + i)) continue;
+      if (i + seq.size() > words.size() || !std::equal(seq.begin(), seq.end(), words.begin() + i))
+        continue;
       ConceptMention m;
       m.type = info.first;
       m.first_word = static_cast<int>(i);
@@ -81,14 +83,18 @@ std::vector<ConceptMention> FindConcepts(const std::string& caption) {
 
 absl::StatusOr<ByteSpan> FindPhrase(const std::string& caption, const std::string& phrase) {
   std::vector<std::string> want;
-  for (absl::string_view w : absl::StrSplit(phrase, ' ', absl::SkipEmpty())) want.push_back(Normalise(w));
+  for (absl::string_view w : absl::StrSplit(phrase, ' ', absl::SkipEmpty()))
+    want.push_back(Normalise(w));
   const std::vector<ByteSpan> spans = SplitWords(caption);
   std::vector<std::string> words;
-  for (const ByteSpan& s : spans) words.push_back(Normalise(absl::string_view(caption).substr(s.begin, s.end - s.begin)));
+  for (const ByteSpan& s : spans)
+    words.push_back(Normalise(absl::string_view(caption).substr(s.begin, s.end - s.begin)));
   for (size_t i = 0; !want.empty() && i + want.size() <= words.size(); ++i) {
-    if (std::equal(want.begin(), want.end(), words.begin() + i)) return ByteSpan{spans[i].begin, spans[i + want.size() - 1].end};
+    if (std::equal(want.begin(), want.end(), words.begin() + i))
+      return ByteSpan{spans[i].begin, spans[i + want.size() - 1].end};
   }
-  return absl::NotFoundError(absl::StrCat("concept \"", phrase, "\" is not in the caption \"", caption, "\""));
+  return absl::NotFoundError(
+      absl::StrCat("concept \"", phrase, "\" is not in the caption \"", caption, "\""));
 }
 
 ConceptTruth TruthOf(const env::Frame& frame, const std::string& type) {
@@ -98,8 +104,10 @@ ConceptTruth TruthOf(const env::Frame& frame, const std::string& type) {
     truth.visible = true;
     truth.boxes.push_back(frame.entities[i].box);
     cv::Mat m = frame.Mask(i);
-    if (truth.mask.empty()) truth.mask = m.clone();
-    else cv::bitwise_or(truth.mask, m, truth.mask);
+    if (truth.mask.empty())
+      truth.mask = m.clone();
+    else
+      cv::bitwise_or(truth.mask, m, truth.mask);
   }
   return truth;
 }

@@ -14,11 +14,11 @@
 namespace viper::explain {
 
 struct ConceptMention {
-  std::string type;        // natural name, e.g. "counter top"
-  ByteSpan span;           // the words in the caption (trailing punctuation included)
-  int first_word = 0;      // index into SplitWords(caption)
+  std::string type;    // natural name, e.g. "counter top"
+  ByteSpan span;       // the words in the caption (trailing punctuation included)
+  int first_word = 0;  // index into SplitWords(caption)
   int num_words = 1;
-  int count = 1;           // "two mugs" -> 2; a plural without a number -> 2
+  int count = 1;  // "two mugs" -> 2; a plural without a number -> 2
 };
 
 // Every mention of a known type, in caption order; longer names win ("desk lamp" over "lamp").

@@ -33,7 +33,8 @@ std::vector<std::string> GoalTypes(const env::Game& game) {
   const env::Catalog& cat = env::Catalog::Get();
   std::vector<std::string> types;
   if (game.task.object_type >= 0) types.push_back(cat.object(game.task.object_type).natural);
-  if (game.task.receptacle_type >= 0) types.push_back(cat.receptacle(game.task.receptacle_type).natural);
+  if (game.task.receptacle_type >= 0)
+    types.push_back(cat.receptacle(game.task.receptacle_type).natural);
   if (game.task.type == env::TaskType::kLookInLight) {
     types.push_back(game.task.lamp == env::LampType::kDeskLamp ? "desk lamp" : "floor lamp");
   }
@@ -41,14 +42,16 @@ std::vector<std::string> GoalTypes(const env::Game& game) {
 }
 
 bool SameCommand(absl::string_view a, absl::string_view b) {
-  return absl::AsciiStrToLower(absl::StripAsciiWhitespace(a)) == absl::AsciiStrToLower(absl::StripAsciiWhitespace(b));
+  return absl::AsciiStrToLower(absl::StripAsciiWhitespace(a)) ==
+         absl::AsciiStrToLower(absl::StripAsciiWhitespace(b));
 }
 
 // Perception error: a goal-relevant object drawn but not described, or described but not drawn.
 // Reasoning error: the caption has a goal-relevant object right and the action still differs
 // from the expert's. Otherwise neither (e.g. exploring with nothing relevant in view).
-void Judge(const env::Frame& frame, const std::vector<ConceptMention>& mentions, const std::vector<std::string>& goal_types,
-           const std::string& chosen, const std::string& expert_action, ExplainedStep* step) {
+void Judge(const env::Frame& frame, const std::vector<ConceptMention>& mentions,
+           const std::vector<std::string>& goal_types, const std::string& chosen,
+           const std::string& expert_action, ExplainedStep* step) {
   if (SameCommand(chosen, expert_action)) {
     step->verdict = Verdict::kNeither;
     step->verdict_reason = absl::StrCat("the action is the expert's (\"", expert_action, "\")");
@@ -57,7 +60,8 @@ void Judge(const env::Frame& frame, const std::vector<ConceptMention>& mentions,
   std::vector<std::string> missing, invented, seen;
   for (const std::string& t : goal_types) {
     const bool drawn = TruthOf(frame, t).visible;
-    const bool said = std::any_of(mentions.begin(), mentions.end(), [&](const ConceptMention& m) { return m.type == t; });
+    const bool said = std::any_of(mentions.begin(), mentions.end(),
+                                  [&](const ConceptMention& m) { return m.type == t; });
     if (drawn && !said) missing.push_back(t);
     if (said && !drawn) invented.push_back(t);
     if (said && drawn) seen.push_back(t);
@@ -65,22 +69,29 @@ void Judge(const env::Frame& frame, const std::vector<ConceptMention>& mentions,
   if (!missing.empty() || !invented.empty()) {
     step->verdict = Verdict::kPerceptionError;
     std::vector<std::string> parts;
-    if (!missing.empty()) parts.push_back(absl::StrCat("\"", absl::StrJoin(missing, "\", \""), "\" visible but not in the caption"));
-    if (!invented.empty()) parts.push_back(absl::StrCat("\"", absl::StrJoin(invented, "\", \""), "\" in the caption but not visible"));
-    step->verdict_reason = absl::StrCat(absl::StrJoin(parts, "; "), " (expert: \"", expert_action, "\")");
+    if (!missing.empty())
+      parts.push_back(absl::StrCat("\"", absl::StrJoin(missing, "\", \""),
+                                   "\" visible but not in the caption"));
+    if (!invented.empty())
+      parts.push_back(absl::StrCat("\"", absl::StrJoin(invented, "\", \""),
+                                   "\" in the caption but not visible"));
+    step->verdict_reason =
+        absl::StrCat(absl::StrJoin(parts, "; "), " (expert: \"", expert_action, "\")");
   } else if (!seen.empty()) {
     step->verdict = Verdict::kReasoningError;
-    step->verdict_reason = absl::StrCat("\"", absl::StrJoin(seen, "\", \""), "\" correctly described, yet the action is not the expert's \"",
-                                        expert_action, "\"");
+    step->verdict_reason = absl::StrCat(
+        "\"", absl::StrJoin(seen, "\", \""),
+        "\" correctly described, yet the action is not the expert's \"", expert_action, "\"");
   } else {
     step->verdict = Verdict::kNeither;
-    step->verdict_reason = absl::StrCat("no goal object in view; the expert would \"", expert_action, "\"");
+    step->verdict_reason =
+        absl::StrCat("no goal object in view; the expert would \"", expert_action, "\"");
   }
 }
 
 // Scores a heatmap's peak and best region against a concept's truth.
-void ScoreAgainst(const cv::Mat& heatmap, const std::vector<Region>& regions, const ConceptTruth& truth, bool* hit,
-                  double* iou) {
+void ScoreAgainst(const cv::Mat& heatmap, const std::vector<Region>& regions,
+                  const ConceptTruth& truth, bool* hit, double* iou) {
   *hit = false;
   *iou = 0;
   if (!truth.visible || heatmap.empty()) return;
@@ -92,11 +103,12 @@ void ScoreAgainst(const cv::Mat& heatmap, const std::vector<Region>& regions, co
 
 }  // namespace
 
-Explainer::Explainer(const agent::Policy* policy, captioner::FlorenceCaptioner* captioner, ExplainOptions options)
+Explainer::Explainer(const agent::Policy* policy, captioner::FlorenceCaptioner* captioner,
+                     ExplainOptions options)
     : policy_(policy), captioner_(captioner), options_(std::move(options)) {}
 
-absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::Decision& decision, int chosen,
-                                        ExplainedStep* step) {
+absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::Decision& decision,
+                                        int chosen, ExplainedStep* step) {
   const captioner::Image image = ImageOf(frame.rgb);
   const cv::Size size = frame.rgb.size();
   const std::vector<ConceptMention> mentions = FindConcepts(step->caption);
@@ -110,7 +122,8 @@ absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::De
     }
     ranked.push_back({strength, &m});
   }
-  std::stable_sort(ranked.begin(), ranked.end(), [](const auto& a, const auto& b) { return a.first > b.first; });
+  std::stable_sort(ranked.begin(), ranked.end(),
+                   [](const auto& a, const auto& b) { return a.first > b.first; });
   ConceptMention forced;
   if (!options_.concept_phrase.empty()) {
     ranked.clear();
@@ -124,7 +137,8 @@ absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::De
       }
       for (size_t w = 0; w < words.size(); ++w) {
         if (words[w].begin == span->begin) forced.first_word = static_cast<int>(w);
-        if (words[w].end == span->end) forced.num_words = static_cast<int>(w) - forced.first_word + 1;
+        if (words[w].end == span->end)
+          forced.num_words = static_cast<int>(w) - forced.first_word + 1;
       }
       ranked.push_back({0, &forced});
     }
@@ -136,12 +150,15 @@ absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::De
     done_types.push_back(m->type);
     ConceptLocalisation c;
     c.concept_word = step->caption.substr(m->span.begin, m->span.end - m->span.begin);
-    while (!c.concept_word.empty() && absl::ascii_ispunct(static_cast<unsigned char>(c.concept_word.back()))) {
+    while (!c.concept_word.empty() &&
+           absl::ascii_ispunct(static_cast<unsigned char>(c.concept_word.back()))) {
       c.concept_word.pop_back();  // "bed," is shown as "bed" (the span keeps the comma's token)
     }
-    for (int w = m->first_word; w < m->first_word + m->num_words; ++w) c.word_score += step->words[w].score;
-    VIPER_ASSIGN_OR_RETURN(PixelAttribution pa, AttributeCaptionSpanToPixels(*captioner_, image, options_.caption.task,
-                                                                             step->caption, m->span, options_.ig));
+    for (int w = m->first_word; w < m->first_word + m->num_words; ++w)
+      c.word_score += step->words[w].score;
+    VIPER_ASSIGN_OR_RETURN(PixelAttribution pa,
+                           AttributeCaptionSpanToPixels(*captioner_, image, options_.caption.task,
+                                                        step->caption, m->span, options_.ig));
     c.completeness_gap = pa.ig.completeness_gap;
     c.delta = pa.ig.delta();
     c.heatmap = ResizeHeatmap(pa.heatmap, size);
@@ -153,13 +170,16 @@ absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::De
     step->concepts.push_back(std::move(c));
   }
   if (options_.baseline) {
-    VIPER_ASSIGN_OR_RETURN(cv::Mat g, ActionPixelGradient(*captioner_, image, options_.caption.task, *policy_, decision, chosen));
+    VIPER_ASSIGN_OR_RETURN(cv::Mat g, ActionPixelGradient(*captioner_, image, options_.caption.task,
+                                                          *policy_, decision, chosen));
     step->baseline_heatmap = ResizeHeatmap(g, size);
     LocaliseOptions lo = options_.localise;
     lo.num_regions = 1;
-    VIPER_ASSIGN_OR_RETURN(step->baseline_regions, LocaliseRegions(step->baseline_heatmap, frame.rgb, lo));
+    VIPER_ASSIGN_OR_RETURN(step->baseline_regions,
+                           LocaliseRegions(step->baseline_heatmap, frame.rgb, lo));
     for (ConceptLocalisation& c : step->concepts) {
-      ScoreAgainst(step->baseline_heatmap, step->baseline_regions, c.truth, &c.baseline_pointing_hit, &c.baseline_iou);
+      ScoreAgainst(step->baseline_heatmap, step->baseline_regions, c.truth,
+                   &c.baseline_pointing_hit, &c.baseline_iou);
     }
   }
   return absl::OkStatus();
@@ -169,13 +189,15 @@ absl::StatusOr<ExplainedEpisode> Explainer::Explain(env::Split split, int game_i
   VIPER_RETURN_IF_ERROR(options_.env.Validate());
   VIPER_ASSIGN_OR_RETURN(env::GameSet set, env::GameSet::Create(split, options_.env.seed));
   if (game_index < 0 || game_index >= set.size()) {
-    return absl::InvalidArgumentError(absl::StrCat("game ", game_index, " is out of range for split ", env::SplitName(split),
-                                                   " (0..", set.size() - 1, ")"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("game ", game_index, " is out of range for split ", env::SplitName(split),
+                     " (0..", set.size() - 1, ")"));
   }
   VIPER_ASSIGN_OR_RETURN(env::Game game, set.Generate(game_index));
   env::HouseholdEnv household(options_.env);
   const std::string welcome = household.Reset(game);
-  VIPER_ASSIGN_OR_RETURN(env::Expert expert, env::Expert::Create(welcome, options_.env.data_version));
+  VIPER_ASSIGN_OR_RETURN(env::Expert expert,
+                         env::Expert::Create(welcome, options_.env.data_version));
   const env::Renderer renderer(options_.env.image_size);
 
   ExplainedEpisode episode;
@@ -196,13 +218,18 @@ absl::StatusOr<ExplainedEpisode> Explainer::Explain(env::Split split, int game_i
     step.frame = frame.rgb.clone();
     step.ground_truth = frame.description;
     const captioner::Image image = ImageOf(frame.rgb);
-    VIPER_ASSIGN_OR_RETURN(std::vector<std::string> captions, captioner_->Caption({&image}, options_.caption));
+    VIPER_ASSIGN_OR_RETURN(std::vector<std::string> captions,
+                           captioner_->Caption({&image}, options_.caption));
     step.caption = captions.at(0);
-    agent::Decision decision{household.goal(), step.caption, history, household.AdmissibleCommands()};
-    if (step.caption.empty()) return absl::InternalError(absl::StrCat("step ", step.step, ": the captioner returned an empty caption"));
+    agent::Decision decision{household.goal(), step.caption, history,
+                             household.AdmissibleCommands()};
+    if (step.caption.empty())
+      return absl::InternalError(
+          absl::StrCat("step ", step.step, ": the captioner returned an empty caption"));
     VIPER_ASSIGN_OR_RETURN(models::ScoringOutput scored, policy_->Score({decision}));
     const int chosen = static_cast<int>(scored.log_probs[0].argmax().item<int64_t>());
-    VIPER_ASSIGN_OR_RETURN(ActionAttribution words, AttributeActionToWords(*policy_, decision, chosen, options_.ig));
+    VIPER_ASSIGN_OR_RETURN(ActionAttribution words,
+                           AttributeActionToWords(*policy_, decision, chosen, options_.ig));
     step.words = std::move(words.words);
     step.candidates = std::move(words.candidates);
     step.chosen = chosen;
@@ -217,17 +244,20 @@ absl::StatusOr<ExplainedEpisode> Explainer::Explain(env::Split split, int game_i
     expert.Observe(command, step.feedback);
     history.push_back(command);
     if (options_.progress) {
-      options_.progress(absl::StrFormat("explain: %s game %d step %d \"%s\" -> %s (%s)", episode.split, game_index, step.step,
-                                        command, result.won ? "won" : "…", VerdictName(step.verdict)));
+      options_.progress(absl::StrFormat("explain: %s game %d step %d \"%s\" -> %s (%s)",
+                                        episode.split, game_index, step.step, command,
+                                        result.won ? "won" : "…", VerdictName(step.verdict)));
     }
     episode.steps.push_back(std::move(step));
   }
   episode.won = household.won();
   if (!options_.concept_phrase.empty() &&
-      std::none_of(episode.steps.begin(), episode.steps.end(), [](const ExplainedStep& st) { return !st.concepts.empty(); })) {
-    return absl::NotFoundError(absl::StrCat("concept \"", options_.concept_phrase, "\" is not in any of the ",
-                                            episode.steps.size(), " captions of ", episode.split, " game ", game_index,
-                                            episode.steps.empty() ? "" : absl::StrCat(" (first: \"", episode.steps[0].caption, "\")")));
+      std::none_of(episode.steps.begin(), episode.steps.end(),
+                   [](const ExplainedStep& st) { return !st.concepts.empty(); })) {
+    return absl::NotFoundError(absl::StrCat(
+        "concept \"", options_.concept_phrase, "\" is not in any of the ", episode.steps.size(),
+        " captions of ", episode.split, " game ", game_index,
+        episode.steps.empty() ? "" : absl::StrCat(" (first: \"", episode.steps[0].caption, "\")")));
   }
   return episode;
 }
@@ -241,7 +271,8 @@ ExplainScores ScoreExplanations(const std::vector<ExplainedEpisode>& episodes) {
     s.wins += e.won ? 1 : 0;
     for (const ExplainedStep& st : e.steps) {
       ++s.steps;
-      const double wg = st.words_delta == 0 ? 0 : std::abs(st.words_completeness_gap) / std::abs(st.words_delta);
+      const double wg =
+          st.words_delta == 0 ? 0 : std::abs(st.words_completeness_gap) / std::abs(st.words_delta);
       words_gap_sum += wg;
       words_gaps.push_back(wg);
       s.max_words_relative_gap = std::max(s.max_words_relative_gap, wg);
@@ -274,7 +305,10 @@ ExplainScores ScoreExplanations(const std::vector<ExplainedEpisode>& episodes) {
     return v[v.size() / 2];
   };
   auto within = [](const std::vector<double>& v) {
-    return v.empty() ? 0.0 : static_cast<double>(std::count_if(v.begin(), v.end(), [](double g) { return g <= 0.01; })) / v.size();
+    return v.empty() ? 0.0
+                     : static_cast<double>(
+                           std::count_if(v.begin(), v.end(), [](double g) { return g <= 0.01; })) /
+                           v.size();
   };
   s.median_words_relative_gap = median(words_gaps);
   s.median_pixels_relative_gap = median(pixels_gaps);
@@ -292,7 +326,8 @@ nlohmann::json ExplainScores::ToJson() const {
           {"concepts", concepts},
           {"visible_concepts", visible_concepts},
           {"text_path", {{"pointing_accuracy", pointing}, {"mean_iou", iou}}},
-          {"baseline_action_gradient", {{"pointing_accuracy", baseline_pointing}, {"mean_iou", baseline_iou}}},
+          {"baseline_action_gradient",
+           {{"pointing_accuracy", baseline_pointing}, {"mean_iou", baseline_iou}}},
           {"words_relative_gap",
            {{"max", max_words_relative_gap},
             {"mean", mean_words_relative_gap},

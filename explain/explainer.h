@@ -12,8 +12,8 @@
 #include "agent/policy.h"
 #include "captioner_service/florence_captioner.h"
 #include "env/env_options.h"
-#include "env/renderer.h"
 #include "env/game.h"
+#include "env/renderer.h"
 #include "explain/explanation.h"
 #include "explain/localisation.h"
 #include "models/integrated_gradients.h"
@@ -22,23 +22,24 @@
 namespace viper::explain {
 
 struct ExplainOptions {
-  models::IgOptions ig;          // 50 Gauss-Legendre steps by default (METHOD.md)
-  int key_concepts = 2;          // concepts localised per step (the strongest object mentions)
+  models::IgOptions ig;  // 50 Gauss-Legendre steps by default (METHOD.md)
+  int key_concepts = 2;  // concepts localised per step (the strongest object mentions)
   // When set: localise this concept (a caption phrase, e.g. "apple") at every step whose caption
   // has it, instead of the strongest mentions; an episode where no caption has it is an error.
   std::string concept_phrase;
-  bool baseline = true;          // also the image gradient of the action without the text step
+  bool baseline = true;  // also the image gradient of the action without the text step
   captioner::CaptionSettings caption;
   LocaliseOptions localise;
-  env::EnvOptions env;           // image size, episode cap, data version
-  int max_steps = 0;             // 0 = the episode cap
+  env::EnvOptions env;  // image size, episode cap, data version
+  int max_steps = 0;    // 0 = the episode cap
   std::function<void(const std::string&)> progress;
 };
 
 class Explainer {
  public:
   // Not owning; both must outlive the explainer.
-  Explainer(const agent::Policy* policy, captioner::FlorenceCaptioner* captioner, ExplainOptions options);
+  Explainer(const agent::Policy* policy, captioner::FlorenceCaptioner* captioner,
+            ExplainOptions options);
 
   // Errors: a game index outside the split (naming the range), model failures.
   absl::StatusOr<ExplainedEpisode> Explain(env::Split split, int game_index);
@@ -61,7 +62,8 @@ struct ExplainScores {
   double pointing = 0, iou = 0;                    // text path (mean over visible concepts)
   double baseline_pointing = 0, baseline_iou = 0;  // baseline on the same concepts
   // |completeness gap| / |F(x) - F(x')|: max, mean, median, and the share of attributions <= 1 %.
-  double max_words_relative_gap = 0, mean_words_relative_gap = 0, median_words_relative_gap = 0, words_within_1pct = 0;
+  double max_words_relative_gap = 0, mean_words_relative_gap = 0, median_words_relative_gap = 0,
+         words_within_1pct = 0;
   double max_pixels_relative_gap = 0, mean_pixels_relative_gap = 0, median_pixels_relative_gap = 0,
          pixels_within_1pct = 0;
   int perception_errors = 0, reasoning_errors = 0;

@@ -13,10 +13,10 @@ namespace viper::explain {
 
 // A region extracted from a heatmap: watershed-refined mask, its box, the heatmap's peak inside.
 struct Region {
-  cv::Mat mask;      // CV_8UC1 frame-sized, 255 inside
-  cv::Rect box;      // bounding box of `mask` in frame pixels
-  cv::Point peak;    // arg-max of the heatmap inside the region
-  double mass = 0;   // share of the heatmap's total inside the mask, in [0, 1]
+  cv::Mat mask;     // CV_8UC1 frame-sized, 255 inside
+  cv::Rect box;     // bounding box of `mask` in frame pixels
+  cv::Point peak;   // arg-max of the heatmap inside the region
+  double mass = 0;  // share of the heatmap's total inside the mask, in [0, 1]
 };
 
 // One description word (sub-word pieces merged) and its attribution to log pi(chosen action).
@@ -33,7 +33,7 @@ struct CandidateProbability {
 
 // The renderer's truth for a concept that is a visible object (for scoring the localisation).
 struct ConceptTruth {
-  bool visible = false;  // an entity of this type is drawn in the frame
+  bool visible = false;         // an entity of this type is drawn in the frame
   std::vector<cv::Rect> boxes;  // every drawn entity of the type
   cv::Mat mask;                 // union of their visible masks (CV_8UC1, 255 inside), may be empty
 };
@@ -60,9 +60,9 @@ const char* VerdictName(Verdict v);  // "neither", "perception error", "reasonin
 
 struct ExplainedStep {
   int step = 0;
-  cv::Mat frame;             // CV_8UC3 RGB as the agent saw it
-  std::string caption;       // the description the policy read
-  std::string ground_truth;  // the renderer's description of the same frame
+  cv::Mat frame;                       // CV_8UC3 RGB as the agent saw it
+  std::string caption;                 // the description the policy read
+  std::string ground_truth;            // the renderer's description of the same frame
   std::vector<WordAttribution> words;  // in caption order
   double words_completeness_gap = 0, words_delta = 0;  // of the action -> words IG
   std::vector<CandidateProbability> candidates;        // admissible actions with pi

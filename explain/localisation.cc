@@ -290,7 +290,8 @@ cv::Mat OverlayHeatmap(const cv::Mat& rgb, const cv::Mat& heatmap, double alpha)
     auto* o = out.ptr<cv::Vec3b>(y);
     for (int x = 0; x < frame.cols; ++x) {
       const double a = alpha * std::clamp(static_cast<double>(h[x]), 0.0, 1.0);
-      for (int k = 0; k < 3; ++k) o[x][k] = cv::saturate_cast<uchar>((1 - a) * f[x][k] + a * c[x][k]);
+      for (int k = 0; k < 3; ++k)
+        o[x][k] = cv::saturate_cast<uchar>((1 - a) * f[x][k] + a * c[x][k]);
     }
   }
   return out;

@@ -8,7 +8,9 @@ namespace viper::explain {
 
 namespace {
 
-torch::Tensor Row(const std::vector<int64_t>& ids) { return torch::tensor(ids, torch::kInt64).unsqueeze(0); }
+torch::Tensor Row(const std::vector<int64_t>& ids) {
+  return torch::tensor(ids, torch::kInt64).unsqueeze(0);
+}
 
 cv::Mat HeatmapOf(const torch::Tensor& chw) {
   torch::Tensor h = chw.abs().sum(0).to(torch::kFloat32).contiguous();  // [H, W]
@@ -19,37 +21,41 @@ cv::Mat HeatmapOf(const torch::Tensor& chw) {
 
 }  // namespace
 
-absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner::FlorenceCaptioner& captioner, const std::string& caption) {
+absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner::FlorenceCaptioner& captioner,
+                                                const std::string& caption) {
   const auto& tc = captioner.model().config().text;  // model() is non-const; config is read only
   CaptionTarget t;
   t.ids.push_back(tc.bos_token_id);
   for (int32_t id : captioner.tokenizer().Encode(caption, false)) t.ids.push_back(id);
   t.ids.push_back(tc.eos_token_id);
   t.word_spans = SplitWords(caption);
-  VIPER_ASSIGN_OR_RETURN(std::vector<TokenRange> ranges, TokenRangesOf(captioner.tokenizer(), caption, t.word_spans));
+  VIPER_ASSIGN_OR_RETURN(std::vector<TokenRange> ranges,
+                         TokenRangesOf(captioner.tokenizer(), caption, t.word_spans));
   for (TokenRange r : ranges) t.word_tokens.push_back({r.begin + 1, r.end + 1});
   return t;
 }
 
-absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(captioner::FlorenceCaptioner& captioner,
-                                                              const captioner::Image& image, const std::string& task,
-                                                              const std::string& caption, ByteSpan span,
-                                                              const models::IgOptions& options) {
+absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(
+    captioner::FlorenceCaptioner& captioner, const captioner::Image& image, const std::string& task,
+    const std::string& caption, ByteSpan span, const models::IgOptions& options) {
   if (span.begin >= span.end || span.end > caption.size()) {
-    return absl::InvalidArgumentError(absl::StrCat("span [", span.begin, ", ", span.end, ") is not inside the caption \"",
-                                                   caption, "\""));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "span [", span.begin, ", ", span.end, ") is not inside the caption \"", caption, "\""));
   }
   VIPER_ASSIGN_OR_RETURN(CaptionTarget target, MakeCaptionTarget(captioner, caption));
-  VIPER_ASSIGN_OR_RETURN(std::vector<TokenRange> ranges, TokenRangesOf(captioner.tokenizer(), caption, {span}));
+  VIPER_ASSIGN_OR_RETURN(std::vector<TokenRange> ranges,
+                         TokenRangesOf(captioner.tokenizer(), caption, {span}));
   if (ranges[0].end <= ranges[0].begin) {
-    return absl::InvalidArgumentError(absl::StrCat("\"", caption.substr(span.begin, span.end - span.begin),
-                                                   "\" has no tokens of its own in the caption"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("\"", caption.substr(span.begin, span.end - span.begin),
+                     "\" has no tokens of its own in the caption"));
   }
   std::vector<float> mask(target.ids.size(), 0.f);
   for (int t = ranges[0].begin + 1; t < ranges[0].end + 1; ++t) mask[t] = 1.f;
   VIPER_ASSIGN_OR_RETURN(std::vector<int32_t> prompt32, captioner.PromptIds(task));
   const std::vector<int64_t> prompt(prompt32.begin(), prompt32.end());
-  VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels, captioner::PreprocessImages({&image}, captioner.processor()));
+  VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels,
+                         captioner::PreprocessImages({&image}, captioner.processor()));
 
   models::Florence2ModelImpl* model = &captioner.model();
   const torch::Device device = model->device();
@@ -58,8 +64,8 @@ absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(captioner::Florenc
   auto f = [model, prompt_t, target_t, mask_t](const torch::Tensor& batch) -> torch::Tensor {
     const int64_t S = batch.size(0);
     return model
-        ->TeacherForcedLogProb(batch.to(model->dtype()), prompt_t.expand({S, -1}), target_t.expand({S, -1}), {},
-                               mask_t.expand({S, -1}))
+        ->TeacherForcedLogProb(batch.to(model->dtype()), prompt_t.expand({S, -1}),
+                               target_t.expand({S, -1}), {}, mask_t.expand({S, -1}))
         .to(torch::kFloat32);
   };
   const torch::Tensor x = pixels[0].to(device);
@@ -69,8 +75,9 @@ absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(captioner::Florenc
   return out;
 }
 
-absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captioner, const captioner::Image& image,
-                                            const std::string& task, const agent::Policy& policy,
+absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captioner,
+                                            const captioner::Image& image, const std::string& task,
+                                            const agent::Policy& policy,
                                             const agent::Decision& decision, int chosen) {
   VIPER_ASSIGN_OR_RETURN(DescriptionFunction fn, MakeDescriptionFunction(policy, decision, chosen));
   VIPER_ASSIGN_OR_RETURN(CaptionTarget target, MakeCaptionTarget(captioner, decision.description));
@@ -81,11 +88,13 @@ absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captio
   // One teacher-forced row per word, each summing only that word's tokens.
   std::vector<float> masks(W * U, 0.f);
   for (int64_t w = 0; w < W; ++w) {
-    for (int t = target.word_tokens[w].begin; t < target.word_tokens[w].end; ++t) masks[w * U + t] = 1.f;
+    for (int t = target.word_tokens[w].begin; t < target.word_tokens[w].end; ++t)
+      masks[w * U + t] = 1.f;
   }
   VIPER_ASSIGN_OR_RETURN(std::vector<int32_t> prompt32, captioner.PromptIds(task));
   const std::vector<int64_t> prompt(prompt32.begin(), prompt32.end());
-  VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels, captioner::PreprocessImages({&image}, captioner.processor()));
+  VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels,
+                         captioner::PreprocessImages({&image}, captioner.processor()));
   models::Florence2ModelImpl* model = &captioner.model();
   const torch::Device device = model->device();
   const torch::Tensor prompt_t = Row(prompt).to(device).expand({W, -1});
@@ -100,12 +109,14 @@ absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captio
   const torch::Tensor embeddings = fn.embeddings;
   auto chain = [&](const torch::Tensor& batch) -> torch::Tensor {
     // batch [1, 3, h, w] -> word probabilities [W] -> scaled embeddings [1, D, H] -> log pi.
-    torch::Tensor logp = model->TeacherForcedLogProb(batch.expand({W, -1, -1, -1}).to(model->dtype()), prompt_t,
-                                                     target_t, {}, mask_t);
-    torch::Tensor word_p = torch::cat({logp.exp().to(torch::kFloat32), torch::ones({1})});  // index W: no word
+    torch::Tensor logp = model->TeacherForcedLogProb(
+        batch.expand({W, -1, -1, -1}).to(model->dtype()), prompt_t, target_t, {}, mask_t);
+    torch::Tensor word_p =
+        torch::cat({logp.exp().to(torch::kFloat32), torch::ones({1})});  // index W: no word
     std::vector<int64_t> idx(word_of_token);
     for (auto& i : idx) i = i < 0 ? W : i;
-    torch::Tensor scale = word_p.index_select(0, torch::tensor(idx, torch::kInt64)).unsqueeze(1);  // [D, 1]
+    torch::Tensor scale =
+        word_p.index_select(0, torch::tensor(idx, torch::kInt64)).unsqueeze(1);  // [D, 1]
     return fn.log_prob((embeddings * scale).unsqueeze(0));
   };
   VIPER_ASSIGN_OR_RETURN(torch::Tensor grad, models::InputGradient(chain, pixels[0].to(device)));

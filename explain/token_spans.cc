@@ -31,7 +31,8 @@ std::vector<ByteSpan> SplitWords(absl::string_view text) {
   return words;
 }
 
-absl::StatusOr<std::vector<TokenRange>> TokenRangesOf(const models::Tokenizer& tokenizer, absl::string_view text,
+absl::StatusOr<std::vector<TokenRange>> TokenRangesOf(const models::Tokenizer& tokenizer,
+                                                      absl::string_view text,
                                                       const std::vector<ByteSpan>& spans) {
   const std::vector<int32_t> full = tokenizer.Encode(text, /*add_special_tokens=*/false);
   std::vector<TokenRange> ranges;
@@ -47,7 +48,8 @@ absl::StatusOr<std::vector<TokenRange>> TokenRangesOf(const models::Tokenizer& t
     last_end = s.end;
     const absl::string_view before = absl::StripTrailingAsciiWhitespace(text.substr(0, s.begin));
     const int begin = std::max(token_floor, CommonPrefix(tokenizer.Encode(before, false), full));
-    const int end = std::max(begin, CommonPrefix(tokenizer.Encode(text.substr(0, s.end), false), full));
+    const int end =
+        std::max(begin, CommonPrefix(tokenizer.Encode(text.substr(0, s.end), false), full));
     ranges.push_back({begin, end});
     token_floor = end;
   }

@@ -28,7 +28,8 @@ std::vector<ByteSpan> SplitWords(absl::string_view text);
 // false)`. A span's first token is the first one not fully produced by the text before it; its
 // end is where the prefix up to the span's end stops agreeing with the full encoding. Pieces
 // shared by two spans go to the first. Errors name a span outside the text or out of order.
-absl::StatusOr<std::vector<TokenRange>> TokenRangesOf(const models::Tokenizer& tokenizer, absl::string_view text,
+absl::StatusOr<std::vector<TokenRange>> TokenRangesOf(const models::Tokenizer& tokenizer,
+                                                      absl::string_view text,
                                                       const std::vector<ByteSpan>& spans);
 
 }  // namespace viper::explain

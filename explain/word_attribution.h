@@ -14,28 +14,31 @@
 namespace viper::explain {
 
 struct ActionAttribution {
-  std::vector<WordAttribution> words;             // every word of the description, in order
-  std::vector<CandidateProbability> candidates;   // pi over the admissible actions at the input
-  std::vector<double> token_scores;               // per description token
-  models::IgResult ig;                            // attribution [description tokens, hidden]
+  std::vector<WordAttribution> words;            // every word of the description, in order
+  std::vector<CandidateProbability> candidates;  // pi over the admissible actions at the input
+  std::vector<double> token_scores;              // per description token
+  models::IgResult ig;                           // attribution [description tokens, hidden]
 };
 
 // Errors: `chosen` outside the candidates, an empty description, a decision the policy cannot
 // score. Baseline: zero embeddings for the description tokens (METHOD.md).
-absl::StatusOr<ActionAttribution> AttributeActionToWords(const agent::Policy& policy, const agent::Decision& decision,
-                                                         int chosen, const models::IgOptions& options);
+absl::StatusOr<ActionAttribution> AttributeActionToWords(const agent::Policy& policy,
+                                                         const agent::Decision& decision,
+                                                         int chosen,
+                                                         const models::IgOptions& options);
 
 // The description embeddings [D, H] of `decision` and the function log pi(chosen) of a batch of
 // them [S, D, H] -> [S]: the pieces AttributeActionToWords integrates, exposed for the baseline
 // that scales each word's embedding by the captioner's confidence in it.
 struct DescriptionFunction {
-  torch::Tensor embeddings;                  // [D, H]
-  std::vector<TokenRange> word_tokens;       // per description word, into the D tokens
-  std::vector<ByteSpan> word_spans;          // per description word, into the description
-  models::BatchedScalarFunction log_prob;    // [S, D, H] -> [S]
+  torch::Tensor embeddings;                // [D, H]
+  std::vector<TokenRange> word_tokens;     // per description word, into the D tokens
+  std::vector<ByteSpan> word_spans;        // per description word, into the description
+  models::BatchedScalarFunction log_prob;  // [S, D, H] -> [S]
   std::vector<CandidateProbability> candidates;
 };
 absl::StatusOr<DescriptionFunction> MakeDescriptionFunction(const agent::Policy& policy,
-                                                            const agent::Decision& decision, int chosen);
+                                                            const agent::Decision& decision,
+                                                            int chosen);
 
 }  // namespace viper::explain

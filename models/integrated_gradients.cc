@@ -45,11 +45,16 @@ QuadratureRule GaussLegendreOnMinusOneOne(int n) {
 
 const char* IgMethodName(IgMethod method) {
   switch (method) {
-    case IgMethod::kGaussLegendre: return "gausslegendre";
-    case IgMethod::kRiemannLeft: return "riemann_left";
-    case IgMethod::kRiemannRight: return "riemann_right";
-    case IgMethod::kRiemannMiddle: return "riemann_middle";
-    case IgMethod::kRiemannTrapezoid: return "riemann_trapezoid";
+    case IgMethod::kGaussLegendre:
+      return "gausslegendre";
+    case IgMethod::kRiemannLeft:
+      return "riemann_left";
+    case IgMethod::kRiemannRight:
+      return "riemann_right";
+    case IgMethod::kRiemannMiddle:
+      return "riemann_middle";
+    case IgMethod::kRiemannTrapezoid:
+      return "riemann_trapezoid";
   }
   return "?";
 }
@@ -87,7 +92,9 @@ absl::StatusOr<QuadratureRule> IgQuadrature(IgMethod method, int n) {
     case IgMethod::kRiemannRight:
     case IgMethod::kRiemannMiddle:
       for (int k = 0; k < n; ++k) {
-        const double offset = method == IgMethod::kRiemannLeft ? 0 : method == IgMethod::kRiemannRight ? 1 : 0.5;
+        const double offset = method == IgMethod::kRiemannLeft    ? 0
+                              : method == IgMethod::kRiemannRight ? 1
+                                                                  : 0.5;
         rule.alphas.push_back((k + offset) / n);
         rule.weights.push_back(1.0 / n);
       }
@@ -112,9 +119,9 @@ namespace {
 
 absl::Status CheckOutput(const torch::Tensor& out, int64_t rows) {
   if (!out.defined() || out.dim() != 1 || out.size(0) != rows) {
-    return absl::InvalidArgumentError(absl::StrCat("the attributed function must return one value per row (",
-                                                   rows, "), got shape ",
-                                                   out.defined() ? c10::str(out.sizes()) : "undefined"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("the attributed function must return one value per row (", rows,
+                     "), got shape ", out.defined() ? c10::str(out.sizes()) : "undefined"));
   }
   if (!torch::isfinite(out).all().item<bool>()) {
     return absl::InvalidArgumentError("the attributed function returned a non-finite value");
@@ -131,16 +138,21 @@ absl::StatusOr<double> EvaluateOne(const BatchedScalarFunction& f, const torch::
 
 }  // namespace
 
-absl::StatusOr<IgResult> IntegratedGradients(const BatchedScalarFunction& f, const torch::Tensor& input,
-                                             const torch::Tensor& baseline, const IgOptions& options) {
-  if (!input.defined() || input.numel() == 0) return absl::InvalidArgumentError("integrated gradients: empty input");
+absl::StatusOr<IgResult> IntegratedGradients(const BatchedScalarFunction& f,
+                                             const torch::Tensor& input,
+                                             const torch::Tensor& baseline,
+                                             const IgOptions& options) {
+  if (!input.defined() || input.numel() == 0)
+    return absl::InvalidArgumentError("integrated gradients: empty input");
   if (!torch::isFloatingType(input.scalar_type())) {
-    return absl::InvalidArgumentError("integrated gradients: the input must be a floating-point tensor");
+    return absl::InvalidArgumentError(
+        "integrated gradients: the input must be a floating-point tensor");
   }
   if (!baseline.defined() || baseline.sizes() != input.sizes()) {
-    return absl::InvalidArgumentError(absl::StrCat("integrated gradients: baseline shape ",
-                                                   baseline.defined() ? c10::str(baseline.sizes()) : "undefined",
-                                                   " differs from the input's ", c10::str(input.sizes())));
+    return absl::InvalidArgumentError(
+        absl::StrCat("integrated gradients: baseline shape ",
+                     baseline.defined() ? c10::str(baseline.sizes()) : "undefined",
+                     " differs from the input's ", c10::str(input.sizes())));
   }
   auto rule = IgQuadrature(options.method, options.n_steps);
   if (!rule.ok()) return rule.status();
@@ -159,14 +171,17 @@ absl::StatusOr<IgResult> IntegratedGradients(const BatchedScalarFunction& f, con
     for (int64_t d = 0; d < x.dim(); ++d) shape.push_back(1);
     auto alphas = torch::tensor(a, torch::kFloat64).to(x.device()).to(x.scalar_type()).view(shape);
     auto weights = torch::tensor(w, torch::kFloat64).to(x.device()).view(shape);
-    torch::Tensor scaled = (x0.unsqueeze(0) + alphas * diff.unsqueeze(0)).detach().requires_grad_(true);
+    torch::Tensor scaled =
+        (x0.unsqueeze(0) + alphas * diff.unsqueeze(0)).detach().requires_grad_(true);
     torch::Tensor out = f(scaled);
     if (absl::Status s = CheckOutput(out.detach(), len); !s.ok()) return s;
     if (!out.requires_grad()) {
-      return absl::InvalidArgumentError("integrated gradients: the function's output does not depend on its input");
+      return absl::InvalidArgumentError(
+          "integrated gradients: the function's output does not depend on its input");
     }
-    torch::Tensor grads = torch::autograd::grad({out.sum()}, {scaled}, /*grad_outputs=*/{}, /*retain_graph=*/false,
-                                                /*create_graph=*/false, /*allow_unused=*/true)[0];
+    torch::Tensor grads =
+        torch::autograd::grad({out.sum()}, {scaled}, /*grad_outputs=*/{}, /*retain_graph=*/false,
+                              /*create_graph=*/false, /*allow_unused=*/true)[0];
     if (!grads.defined()) grads = torch::zeros_like(scaled);
     grad_sum += (grads.to(torch::kFloat64) * weights).sum(0);
   }
@@ -178,16 +193,20 @@ absl::StatusOr<IgResult> IntegratedGradients(const BatchedScalarFunction& f, con
   if (!fx0.ok()) return fx0.status();
   result.f_input = *fx;
   result.f_baseline = *fx0;
-  result.completeness_gap = (diff.to(torch::kFloat64) * grad_sum).sum().item<double>() - result.delta();
+  result.completeness_gap =
+      (diff.to(torch::kFloat64) * grad_sum).sum().item<double>() - result.delta();
   return result;
 }
 
-absl::StatusOr<torch::Tensor> InputGradient(const BatchedScalarFunction& f, const torch::Tensor& input) {
-  if (!input.defined() || input.numel() == 0) return absl::InvalidArgumentError("input gradient: empty input");
+absl::StatusOr<torch::Tensor> InputGradient(const BatchedScalarFunction& f,
+                                            const torch::Tensor& input) {
+  if (!input.defined() || input.numel() == 0)
+    return absl::InvalidArgumentError("input gradient: empty input");
   torch::Tensor x = input.detach().unsqueeze(0).clone().requires_grad_(true);
   torch::Tensor out = f(x);
   if (absl::Status s = CheckOutput(out.detach(), 1); !s.ok()) return s;
-  if (!out.requires_grad()) return absl::InvalidArgumentError("input gradient: the output does not depend on the input");
+  if (!out.requires_grad())
+    return absl::InvalidArgumentError("input gradient: the output does not depend on the input");
   torch::Tensor g = torch::autograd::grad({out.sum()}, {x}, {}, false, false, true)[0];
   if (!g.defined()) g = torch::zeros_like(x);
   return g.squeeze(0).to(torch::kFloat32);

@@ -6,12 +6,12 @@
 // the same engine serves action -> word embeddings (policy) and concept -> pixels (captioner).
 #pragma once
 
+#include <torch/torch.h>
+
 #include <functional>
 #include <string>
 #include <utility>
 #include <vector>
-
-#include <torch/torch.h>
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
@@ -19,7 +19,13 @@
 namespace viper::models {
 
 // Captum's approximation methods.
-enum class IgMethod { kGaussLegendre, kRiemannLeft, kRiemannRight, kRiemannMiddle, kRiemannTrapezoid };
+enum class IgMethod {
+  kGaussLegendre,
+  kRiemannLeft,
+  kRiemannRight,
+  kRiemannMiddle,
+  kRiemannTrapezoid
+};
 const char* IgMethodName(IgMethod method);  // "gausslegendre", "riemann_left", ...
 absl::StatusOr<IgMethod> ParseIgMethod(absl::string_view name);
 
@@ -56,10 +62,13 @@ struct IgResult {
 // Errors (InvalidArgument): undefined or empty input, baseline shape differing from the input,
 // non-floating input, n_steps < 1 (< 2 for the trapezoid rule), a function that does not return
 // one finite value per row.
-absl::StatusOr<IgResult> IntegratedGradients(const BatchedScalarFunction& f, const torch::Tensor& input,
-                                             const torch::Tensor& baseline, const IgOptions& options = {});
+absl::StatusOr<IgResult> IntegratedGradients(const BatchedScalarFunction& f,
+                                             const torch::Tensor& input,
+                                             const torch::Tensor& baseline,
+                                             const IgOptions& options = {});
 
 // dF/dx at x itself (one row), for the plain-gradient saliency baseline.
-absl::StatusOr<torch::Tensor> InputGradient(const BatchedScalarFunction& f, const torch::Tensor& input);
+absl::StatusOr<torch::Tensor> InputGradient(const BatchedScalarFunction& f,
+                                            const torch::Tensor& input);
 
 }  // namespace viper::models

@@ -1,9 +1,9 @@
 // Attribution through the real tiny models: token spans, concept mentions, action -> words and
 // concept -> pixels, with the completeness gap that METHOD.md asks for (50 Gauss-Legendre steps).
-#include <cmath>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "absl/strings/match.h"
 #include "env/game.h"
@@ -53,7 +53,8 @@ TEST(TokenSpansTest, WordsMapToTheirPieces) {
 }
 
 TEST(ConceptsTest, FindsMultiWordPluralAndCountedMentions) {
-  auto m = FindConcepts("A counter top with two mugs, an apple and a desk lamp on it. A knife is held.");
+  auto m =
+      FindConcepts("A counter top with two mugs, an apple and a desk lamp on it. A knife is held.");
   ASSERT_EQ(m.size(), 5u);
   EXPECT_EQ(m[0].type, "counter top");
   EXPECT_EQ(m[0].num_words, 2);
@@ -112,7 +113,8 @@ TEST(WordAttributionTest, RanksTheOneTokenTheModelDependsOnFirst) {
   agent::testing::Perturb(*policy, 4);
   const agent::Decision d = MugDecision();
   agent::Decision probe = d;
-  probe.description = "You see an apple and the pot.";  // no goal/template/candidate words but "apple"
+  probe.description =
+      "You see an apple and the pot.";  // no goal/template/candidate words but "apple"
   torch::Tensor embed;
   for (const auto& p : policy->model().named_parameters(true)) {
     if (absl::StrContains(p.key(), "embed")) embed = p.value();
@@ -122,8 +124,9 @@ TEST(WordAttributionTest, RanksTheOneTokenTheModelDependsOnFirst) {
     torch::NoGradGuard ng;
     const std::set<int32_t> keep = {policy->tokenizer().Encode("apple", false)[0]};
     std::set<int32_t> fixed;  // goal, template and candidate tokens stay: they are not attributed
-    for (const std::string& t : {d.goal, std::string("Goal: Current Observation: Past Actions: Next Action:"),
-                                 d.past_actions[0], d.candidates[0], d.candidates[1], d.candidates[2], d.candidates[3]}) {
+    for (const std::string& t :
+         {d.goal, std::string("Goal: Current Observation: Past Actions: Next Action:"),
+          d.past_actions[0], d.candidates[0], d.candidates[1], d.candidates[2], d.candidates[3]}) {
       for (int32_t id : policy->tokenizer().Encode(t, false)) fixed.insert(id);
     }
     for (int32_t id : policy->tokenizer().Encode(probe.description, false)) {
@@ -181,8 +184,9 @@ TEST_F(PixelAttributionTest, CompletenessGapWithinOnePercentAtFiftyGaussLegendre
   const std::string caption = frame_.description;
   const auto mentions = FindConcepts(caption);
   ASSERT_FALSE(mentions.empty()) << caption;
-  auto a = AttributeCaptionSpanToPixels(*captioner_, image_, "<DETAILED_CAPTION>", caption, mentions[0].span,
-                                        {.n_steps = 50, .internal_batch_size = 25});
+  auto a =
+      AttributeCaptionSpanToPixels(*captioner_, image_, "<DETAILED_CAPTION>", caption,
+                                   mentions[0].span, {.n_steps = 50, .internal_batch_size = 25});
   ASSERT_TRUE(a.ok()) << a.status();
   EXPECT_GT(std::abs(a->ig.delta()), 1e-4);
   EXPECT_LE(std::abs(a->ig.completeness_gap), 0.01 * std::abs(a->ig.delta()))
@@ -196,7 +200,8 @@ TEST_F(PixelAttributionTest, CompletenessGapWithinOnePercentAtFiftyGaussLegendre
 }
 
 TEST_F(PixelAttributionTest, SpanOutsideTheCaptionIsAnError) {
-  auto a = AttributeCaptionSpanToPixels(*captioner_, image_, "<DETAILED_CAPTION>", "a mug", {3, 40}, {});
+  auto a =
+      AttributeCaptionSpanToPixels(*captioner_, image_, "<DETAILED_CAPTION>", "a mug", {3, 40}, {});
   ASSERT_FALSE(a.ok());
   EXPECT_THAT(std::string(a.status().message()), HasSubstr("not inside the caption"));
 }

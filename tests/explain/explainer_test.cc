@@ -2,14 +2,14 @@
 // with heatmaps, verdicts and a report; bad game indices and absent concepts are clear errors.
 #include "explain/explainer.h"
 
-#include <filesystem>
-#include <fstream>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
-#include "explain/report.h"
+#include <filesystem>
+#include <fstream>
+
 #include "explain/concepts.h"
+#include "explain/report.h"
 #include "tests/agent/test_policy.h"
 #include "tests/explain/test_captioner.h"
 
@@ -53,7 +53,8 @@ TEST_F(ExplainerTest, ExplainsEveryStepAndWritesTheReport) {
     ASSERT_GE(s.chosen, 0);
     ASSERT_LT(s.chosen, static_cast<int>(s.candidates.size()));
     // Greedy: the chosen action has the largest probability.
-    for (const auto& c : s.candidates) EXPECT_LE(c.probability, s.candidates[s.chosen].probability + 1e-9);
+    for (const auto& c : s.candidates)
+      EXPECT_LE(c.probability, s.candidates[s.chosen].probability + 1e-9);
     EXPECT_FALSE(s.verdict_reason.empty());
     EXPECT_FALSE(s.feedback.empty());
     EXPECT_EQ(s.baseline_heatmap.size(), s.frame.size());
@@ -63,7 +64,8 @@ TEST_F(ExplainerTest, ExplainsEveryStepAndWritesTheReport) {
       if (c.truth.visible) EXPECT_GE(c.iou, 0.0);
     }
   }
-  const std::string dir = (std::filesystem::temp_directory_path() / "viper_explainer_test").string();
+  const std::string dir =
+      (std::filesystem::temp_directory_path() / "viper_explainer_test").string();
   std::filesystem::remove_all(dir);
   ASSERT_TRUE(WriteReport(*episode, dir).ok());
   std::ifstream html(dir + "/report.html");
@@ -79,7 +81,8 @@ TEST_F(ExplainerTest, GameOutOfRangeNamesTheRange) {
   Explainer explainer(policy_.get(), captioner_.get(), options_);
   auto episode = explainer.Explain(env::Split::kValidUnseen, 100000);
   ASSERT_FALSE(episode.ok());
-  EXPECT_THAT(std::string(episode.status().message()), HasSubstr("out of range for split valid_unseen (0..133)"));
+  EXPECT_THAT(std::string(episode.status().message()),
+              HasSubstr("out of range for split valid_unseen (0..133)"));
 }
 
 TEST_F(ExplainerTest, ConceptInNoCaptionIsAnError) {
@@ -89,7 +92,8 @@ TEST_F(ExplainerTest, ConceptInNoCaptionIsAnError) {
   Explainer explainer(policy_.get(), captioner_.get(), options_);
   auto episode = explainer.Explain(env::Split::kValidUnseen, 0);
   ASSERT_FALSE(episode.ok());
-  EXPECT_THAT(std::string(episode.status().message()), HasSubstr("\"purple elephant\" is not in any of the 1 captions"));
+  EXPECT_THAT(std::string(episode.status().message()),
+              HasSubstr("\"purple elephant\" is not in any of the 1 captions"));
 }
 
 TEST(FindPhraseTest, WholeWordsCaseAndPunctuation) {
@@ -102,7 +106,8 @@ TEST(FindPhraseTest, WholeWordsCaseAndPunctuation) {
   EXPECT_EQ(two->begin, 2u);
   auto missing = FindPhrase(caption, "egg");
   ASSERT_FALSE(missing.ok());
-  EXPECT_THAT(std::string(missing.status().message()), HasSubstr("concept \"egg\" is not in the caption"));
+  EXPECT_THAT(std::string(missing.status().message()),
+              HasSubstr("concept \"egg\" is not in the caption"));
   EXPECT_FALSE(FindPhrase(caption, "pine").ok());  // not a word of its own
 }
 

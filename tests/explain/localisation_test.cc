@@ -227,7 +227,8 @@ TEST(OverlayHeatmapTest, SizeTypeAndBlend) {
   // Opacity follows the heat: cold pixels keep the frame's colour, the hottest take jet's red.
   const cv::Mat full = OverlayHeatmap(frame, coarse, 1.0);
   EXPECT_EQ(full.at<cv::Vec3b>(0, 0), frame.at<cv::Vec3b>(0, 0));
-  const cv::Vec3b hot = full.at<cv::Vec3b>(frame.rows / 2 + frame.rows / 20, frame.cols / 2 + frame.cols / 20);
+  const cv::Vec3b hot =
+      full.at<cv::Vec3b>(frame.rows / 2 + frame.rows / 20, frame.cols / 2 + frame.cols / 20);
   EXPECT_GT(hot[0], hot[2]);  // RGB: more red than blue
   EXPECT_TRUE(OverlayHeatmap(cv::Mat(), coarse).empty());
 }

@@ -2,13 +2,12 @@
 // so it has the embedded default's architecture, tokenizer and processor (not its quality).
 #pragma once
 
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <filesystem>
 #include <memory>
 #include <string>
-
-#include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
 #include "captioner_service/captioner_trainer.h"
@@ -18,7 +17,8 @@ namespace viper::explain::testing {
 
 inline const std::string& TinyCaptionerDir() {
   static const std::string dir = [] {
-    const std::string d = absl::StrCat(::testing::TempDir(), "/viper_explain_captioner_", ::getpid());
+    const std::string d =
+        absl::StrCat(::testing::TempDir(), "/viper_explain_captioner_", ::getpid());
     std::filesystem::remove_all(d);
     captioner::CaptionerTrainOptions o;
     o.out_dir = d;

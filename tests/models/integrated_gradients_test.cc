@@ -1,9 +1,9 @@
 #include "models/integrated_gradients.h"
 
-#include <cmath>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 namespace viper::models {
 namespace {
@@ -78,7 +78,8 @@ TEST(IntegratedGradientsTest, QuadraticIsExactWithGaussLegendre) {
 TEST(IntegratedGradientsTest, LeftRiemannHasTheKnownBias) {
   // d/dx x^2 = 2x; left Riemann with n steps gives 2 x^2 * (n-1)/(2n) = x^2 (1 - 1/n).
   const torch::Tensor x = torch::tensor({2.0f});
-  auto r = IntegratedGradients(Quadratic, x, torch::zeros_like(x), {.n_steps = 10, .method = IgMethod::kRiemannLeft});
+  auto r = IntegratedGradients(Quadratic, x, torch::zeros_like(x),
+                               {.n_steps = 10, .method = IgMethod::kRiemannLeft});
   ASSERT_TRUE(r.ok());
   EXPECT_NEAR(r->attribution[0].item<float>(), 4.0 * 0.9, 1e-5);
   EXPECT_NEAR(r->completeness_gap, -0.4, 1e-5);
@@ -117,7 +118,9 @@ TEST(IntegratedGradientsTest, RanksTheOnlyInputTheOutputDependsOn) {
 TEST(IntegratedGradientsTest, BadInputsAreErrors) {
   const torch::Tensor x = torch::ones({3});
   EXPECT_FALSE(IntegratedGradients(Quadratic, x, torch::zeros({4})).ok());
-  EXPECT_FALSE(IntegratedGradients(Quadratic, torch::ones({3}, torch::kInt64), torch::zeros({3}, torch::kInt64)).ok());
+  EXPECT_FALSE(IntegratedGradients(Quadratic, torch::ones({3}, torch::kInt64),
+                                   torch::zeros({3}, torch::kInt64))
+                   .ok());
   EXPECT_FALSE(IntegratedGradients(Quadratic, torch::Tensor(), torch::Tensor()).ok());
   auto wrong_rows = [](const torch::Tensor& b) { return b.sum(); };
   auto r = IntegratedGradients(wrong_rows, x, torch::zeros_like(x));
