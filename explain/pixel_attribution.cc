@@ -19,6 +19,23 @@ cv::Mat HeatmapOf(const torch::Tensor& chw) {
   return m;
 }
 
+// The encoder's inputs for one frame: normalised pixels [3, H, W] and the task prompt [1, P], on
+// the model's device.
+struct EncoderInputs {
+  torch::Tensor pixels;
+  torch::Tensor prompt;
+};
+absl::StatusOr<EncoderInputs> PrepareEncoderInputs(captioner::FlorenceCaptioner& captioner,
+                                                   const captioner::Image& image,
+                                                   const std::string& task) {
+  VIPER_ASSIGN_OR_RETURN(std::vector<int32_t> prompt32, captioner.PromptIds(task));
+  VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels,
+                         captioner::PreprocessImages({&image}, captioner.processor()));
+  const torch::Device device = captioner.model().device();
+  return EncoderInputs{pixels[0].to(device),
+                       Row(std::vector<int64_t>(prompt32.begin(), prompt32.end())).to(device)};
+}
+
 }  // namespace
 
 absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner::FlorenceCaptioner& captioner,
@@ -52,14 +69,10 @@ absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(
   }
   std::vector<float> mask(target.ids.size(), 0.f);
   for (int t = ranges[0].begin + 1; t < ranges[0].end + 1; ++t) mask[t] = 1.f;
-  VIPER_ASSIGN_OR_RETURN(std::vector<int32_t> prompt32, captioner.PromptIds(task));
-  const std::vector<int64_t> prompt(prompt32.begin(), prompt32.end());
-  VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels,
-                         captioner::PreprocessImages({&image}, captioner.processor()));
-
+  VIPER_ASSIGN_OR_RETURN(EncoderInputs in, PrepareEncoderInputs(captioner, image, task));
   models::Florence2ModelImpl* model = &captioner.model();
   const torch::Device device = model->device();
-  const torch::Tensor prompt_t = Row(prompt).to(device), target_t = Row(target.ids).to(device);
+  const torch::Tensor prompt_t = in.prompt, target_t = Row(target.ids).to(device);
   const torch::Tensor mask_t = torch::tensor(mask).unsqueeze(0).to(torch::kBool).to(device);
   auto f = [model, prompt_t, target_t, mask_t](const torch::Tensor& batch) -> torch::Tensor {
     const int64_t S = batch.size(0);
@@ -68,7 +81,7 @@ absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(
                                target_t.expand({S, -1}), {}, mask_t.expand({S, -1}))
         .to(torch::kFloat32);
   };
-  const torch::Tensor x = pixels[0].to(device);
+  const torch::Tensor x = in.pixels;
   PixelAttribution out;
   VIPER_ASSIGN_OR_RETURN(out.ig, models::IntegratedGradients(f, x, torch::zeros_like(x), options));
   out.heatmap = HeatmapOf(out.ig.attribution.cpu());
@@ -91,13 +104,10 @@ absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captio
     for (int t = target.word_tokens[w].begin; t < target.word_tokens[w].end; ++t)
       masks[w * U + t] = 1.f;
   }
-  VIPER_ASSIGN_OR_RETURN(std::vector<int32_t> prompt32, captioner.PromptIds(task));
-  const std::vector<int64_t> prompt(prompt32.begin(), prompt32.end());
-  VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels,
-                         captioner::PreprocessImages({&image}, captioner.processor()));
+  VIPER_ASSIGN_OR_RETURN(EncoderInputs in, PrepareEncoderInputs(captioner, image, task));
   models::Florence2ModelImpl* model = &captioner.model();
   const torch::Device device = model->device();
-  const torch::Tensor prompt_t = Row(prompt).to(device).expand({W, -1});
+  const torch::Tensor prompt_t = in.prompt.expand({W, -1});
   const torch::Tensor target_t = Row(target.ids).to(device).expand({W, -1});
   const torch::Tensor mask_t = torch::tensor(masks).view({W, U}).to(torch::kBool).to(device);
   // Token -> word index of the policy's description tokens.
@@ -119,7 +129,7 @@ absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captio
         word_p.index_select(0, torch::tensor(idx, torch::kInt64)).unsqueeze(1);  // [D, 1]
     return fn.log_prob((embeddings * scale).unsqueeze(0));
   };
-  VIPER_ASSIGN_OR_RETURN(torch::Tensor grad, models::InputGradient(chain, pixels[0].to(device)));
+  VIPER_ASSIGN_OR_RETURN(torch::Tensor grad, models::InputGradient(chain, in.pixels));
   return HeatmapOf(grad.cpu());
 }
 
