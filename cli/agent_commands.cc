@@ -76,11 +76,11 @@ int LearnerBc(const Args& args) {
   p.AddDouble("lr", 1e-3, "Adam learning rate");
   p.AddString("train-base", "auto", "also train the base weights: yes, no, or auto (yes for a base made by policy init)");
   p.AddInt("eval-games", 60, "valid_seen games per epoch (0 = all)");
-  p.AddInt("threads", 1, "torch threads (1: tiny models gain nothing from more, and spin-waiting threads collapse on a busy machine)");
+  AddThreadsFlag(p);
   AddEnvFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  torch::set_num_threads(static_cast<int>(p.GetInt("threads")));
+  ApplyThreadsFlag(p);
   auto env_options = EnvOptionsFromFlags(p);
   if (!env_options.ok()) return Fail(env_options.status());
   std::unique_ptr<captioner::FlorenceCaptioner> cap;
@@ -139,12 +139,12 @@ int Eval(const Args& args) {
   p.AddInt("max-games", 0, "first N games of the split (0 = all)");
   p.AddInt("envs", 8, "environments played at once");
   p.AddBool("sample", "sample actions instead of greedy");
-  p.AddInt("threads", 1, "torch threads (1: tiny models gain nothing from more, and spin-waiting threads collapse on a busy machine)");
+  AddThreadsFlag(p);
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  torch::set_num_threads(static_cast<int>(p.GetInt("threads")));
+  ApplyThreadsFlag(p);
   auto env_options = EnvOptionsFromFlags(p);
   if (!env_options.ok()) return Fail(env_options.status());
   auto split = env::ParseSplit(p.GetString("split"));

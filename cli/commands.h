@@ -47,6 +47,11 @@ pid_t SpawnViper(const std::vector<std::string>& argv, const std::string& output
 void AddEnvFlags(ArgParser& parser);
 absl::StatusOr<env::EnvOptions> EnvOptionsFromFlags(const ArgParser& parser);
 
+// --threads (default 1: tiny models gain nothing from more, and spin-waiting threads collapse on
+// a busy machine) and applying it to torch's intra-op pool; the policy commands share both.
+void AddThreadsFlag(ArgParser& parser);
+void ApplyThreadsFlag(const ArgParser& parser);
+
 // Parses; prints usage on --help (returns 0 via *exit_code) or the error (exit code 2).
 bool ParseOrExit(ArgParser& parser, const Args& args, int* exit_code);
 int Fail(const absl::Status& status);

@@ -1,11 +1,22 @@
+#include <algorithm>
 #include <cstdio>
 #include <iostream>
+
+#include <torch/torch.h>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "cli/commands.h"
 
 namespace viper::cli {
+
+void AddThreadsFlag(ArgParser& parser) {
+  parser.AddInt("threads", 1, "torch threads (1: tiny models gain nothing from more, and spin-waiting threads collapse on a busy machine)");
+}
+
+void ApplyThreadsFlag(const ArgParser& parser) {
+  torch::set_num_threads(static_cast<int>(std::max<int64_t>(1, parser.GetInt("threads"))));
+}
 
 void AddEnvFlags(ArgParser& parser) {
   parser.AddString("config", "", "YAML config file (its env: section)");

@@ -55,12 +55,12 @@ int Explain(const Args& args) {
   p.AddBool("eval", "score localisation over many steps instead of writing one report");
   p.AddInt("min-steps", 200, "--eval: decisions to explain at least");
   p.AddInt("reports", 0, "--eval: also write the reports of the first N games under --out");
-  p.AddInt("threads", 1, "torch threads");
+  AddThreadsFlag(p);
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  torch::set_num_threads(static_cast<int>(p.GetInt("threads")));
+  ApplyThreadsFlag(p);
   auto env_options = EnvOptionsFromFlags(p);
   if (!env_options.ok()) return Fail(env_options.status());
   auto split = env::ParseSplit(p.GetString("split"));
