@@ -92,6 +92,7 @@ absl::Status CreateTinyPolicy(const std::string& dir, const std::vector<std::str
   models::LlamaConfig config = models::TinyLlamaConfig(vocab, shape.hidden_size, shape.num_layers, shape.num_heads,
                                                        shape.num_kv_heads, shape.intermediate_size);
   config.max_position_embeddings = 512;
+  config.tie_word_embeddings = shape.tie_word_embeddings;
   config.pad_token_id = 0;
   auto model = models::LlamaModelImpl::Random(config, seed);
   return model->SaveFolder(dir);

@@ -17,6 +17,7 @@ struct TinyPolicyShape {
   int64_t num_heads = 4;
   int64_t num_kv_heads = 2;
   int64_t intermediate_size = 384;
+  bool tie_word_embeddings = true;
 };
 
 // Pieces the Whitespace pre-tokenizer makes of `text`: runs of [A-Za-z0-9_] and runs of other

@@ -1,5 +1,6 @@
 // viper policy init, viper learner bc, viper eval: the embedded policy, behavioural cloning and
 // the Table-1 evaluation.
+#include <cmath>
 #include <filesystem>
 #include <iostream>
 
@@ -51,12 +52,17 @@ int PolicyInit(const Args& args) {
   p.AddInt("heads", 4, "attention heads");
   p.AddInt("kv-heads", 2, "key/value heads");
   p.AddInt("ffn", 384, "MLP width");
+  p.AddString("tie-embeddings", "yes",
+              "yes: the output layer shares the input embeddings (as Llama-3.2-1B does), so copying a word "
+              "from the prompt into an action needs no per-word output weights; no: separate lm_head");
   p.AddInt("seed", 1, "initialisation seed");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
+  const std::string tie = p.GetString("tie-embeddings");
+  if (tie != "yes" && tie != "no") return Fail(absl::InvalidArgumentError("--tie-embeddings must be yes or no"));
   const auto words = agent::HouseholdVocabulary(static_cast<int>(p.GetInt("vocab-games")));
   agent::TinyPolicyShape shape{p.GetInt("hidden"), p.GetInt("layers"), p.GetInt("heads"), p.GetInt("kv-heads"),
-                               p.GetInt("ffn")};
+                               p.GetInt("ffn"), tie == "yes"};
   if (auto s = agent::CreateTinyPolicy(p.GetString("out"), words, shape, p.GetInt("seed")); !s.ok()) return Fail(s);
   Print(absl::StrFormat("policy: %d words + 4 specials, hidden %d x %d layers, written to %s", words.size(),
                         shape.hidden_size, shape.num_layers, p.GetString("out")));
@@ -76,6 +82,8 @@ int LearnerBc(const Args& args) {
   p.AddDouble("lr", 1e-3, "Adam learning rate");
   p.AddString("train-base", "auto", "also train the base weights: yes, no, or auto (yes for a base made by policy init)");
   p.AddInt("eval-games", 60, "valid_seen games per epoch (0 = all)");
+  p.AddDouble("lm-weight", -1,
+              "weight of the next-token loss on prompts + expert actions (-1: 1 when the base is trained, else 0)");
   AddThreadsFlag(p);
   AddEnvFlags(p);
   int code = 0;
@@ -115,6 +123,10 @@ int LearnerBc(const Args& args) {
   } else {
     return Fail(absl::InvalidArgumentError("--train-base must be yes, no or auto"));
   }
+  o.lm_weight = p.GetDouble("lm-weight");
+  if (o.lm_weight == -1) o.lm_weight = o.train_base ? 1.0 : 0.0;
+  if (!std::isfinite(o.lm_weight) || o.lm_weight < 0)
+    return Fail(absl::InvalidArgumentError("--lm-weight must be a finite number >= 0 (or -1 for auto)"));
   o.eval_games = static_cast<int>(p.GetInt("eval-games"));
   o.eval_describer = describer->get();
   o.env = *env_options;

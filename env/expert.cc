@@ -4,6 +4,7 @@
 #include <algorithm>
 
 #include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
@@ -22,6 +23,14 @@ std::vector<std::string> ParseList(absl::string_view text) {
     if (!item.empty()) out.emplace_back(item);
   }
   return out;
+}
+
+// Instance number of "apple 3" (0 if none).
+int InstanceNumber(const std::string& entity) {
+  const size_t space = entity.rfind(' ');
+  if (space == std::string::npos) return 0;
+  int n = 0;
+  return absl::SimpleAtoi(absl::string_view(entity).substr(space + 1), &n) ? n : 0;
 }
 
 std::string TypeWord(const std::string& entity) { return entity.substr(0, entity.find(' ')); }
@@ -160,12 +169,19 @@ std::string Expert::Explore(bool for_lamp) const {
 
 std::string Expert::Acquire() const {
   const int exclude = goal_.type == TaskType::kPickTwo ? chosen_destination_ : -1;
+  // Where it stands first, else the first place listed; there the lowest-numbered instance. The
+  // tie-breaks use only what the agent can see (names, numbers), never the game's internal order,
+  // so a policy reading the same observations can imitate them.
   int best = -1;
   std::string what;
   for (size_t i = 0; i < places_.size(); ++i) {
     if (static_cast<int>(i) == exclude) continue;
     for (const std::string& e : places_[i].contents) {
-      if (IsTarget(e) && (best < 0 || static_cast<int>(i) == location_)) {
+      if (!IsTarget(e)) continue;
+      const bool same_place = static_cast<int>(i) == best;
+      const bool better = best < 0 || (static_cast<int>(i) == location_ && best != location_) ||
+                          (same_place && InstanceNumber(e) < InstanceNumber(what));
+      if (better) {
         best = static_cast<int>(i);
         what = e;
       }

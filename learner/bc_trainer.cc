@@ -2,7 +2,9 @@
 
 #include <chrono>
 #include <filesystem>
+#include <map>
 
+#include "absl/strings/ascii.h"
 #include "absl/strings/str_format.h"
 #include "agent/evaluation.h"
 #include "common/file_io.h"
@@ -12,15 +14,41 @@
 
 namespace viper::learner {
 
+torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model, const models::ScoringOutput& out,
+                               const torch::Tensor& chosen) {
+  TORCH_CHECK(out.prompt_states.defined(), "LanguageModelNll needs a shared-mode scoring output");
+  const int64_t L = out.prompt_ids.size(1);
+  torch::Tensor sum = torch::zeros({}, out.token_logprobs.options());
+  torch::Tensor count = out.token_mask.gather(1, chosen.view({-1, 1, 1}).expand({-1, 1, out.token_mask.size(2)}))
+                            .sum()
+                            .to(torch::kFloat32);
+  if (L > 1) {
+    auto logits = model.Logits(out.prompt_states.narrow(1, 0, L - 1)).to(torch::kFloat32);
+    auto targets = out.prompt_ids.narrow(1, 1, L - 1);
+    auto mask = out.prompt_valid.narrow(1, 1, L - 1);
+    auto lp = logits.gather(-1, targets.unsqueeze(-1)).squeeze(-1) - torch::logsumexp(logits, -1);
+    sum = sum - lp.masked_fill(mask.logical_not(), 0.0).sum();
+    count = count + mask.sum().to(torch::kFloat32);
+  }
+  auto action_lp = out.token_logprobs.gather(1, chosen.view({-1, 1, 1}).expand({-1, 1, out.token_logprobs.size(2)}));
+  sum = sum - action_lp.sum();  // already 0 where masked
+  return sum / count.clamp_min(1);
+}
+
 namespace {
 
 agent::Decision ToDecision(const rl::StepRecord& s) {
   return {s.goal, s.description, s.past_actions, s.candidates};
 }
 
-// -log pi(chosen) per row and whether the argmax is the chosen one.
-absl::StatusOr<std::pair<torch::Tensor, torch::Tensor>> ChosenNll(
-    const agent::Policy& policy, const std::vector<const rl::StepRecord*>& batch) {
+struct BatchLoss {
+  torch::Tensor nll;     // [B] -log pi(chosen)
+  torch::Tensor hit;     // [B] argmax == chosen
+  torch::Tensor lm_nll;  // scalar: mean next-token NLL over prompt + chosen action tokens
+};
+
+absl::StatusOr<BatchLoss> ChosenNll(const agent::Policy& policy,
+                                    const std::vector<const rl::StepRecord*>& batch, bool with_lm) {
   std::vector<agent::Decision> decisions;
   std::vector<int64_t> chosen;
   for (const auto* s : batch) {
@@ -28,10 +56,20 @@ absl::StatusOr<std::pair<torch::Tensor, torch::Tensor>> ChosenNll(
     chosen.push_back(s->chosen);
   }
   VIPER_ASSIGN_OR_RETURN(auto out, policy.Score(decisions));
-  auto index = torch::tensor(chosen, torch::kInt64).to(out.log_probs.device()).unsqueeze(1);
-  auto nll = -out.log_probs.gather(1, index).squeeze(1);
-  auto hit = out.log_probs.argmax(1).eq(index.squeeze(1));
-  return std::make_pair(nll, hit);
+  auto index = torch::tensor(chosen, torch::kInt64).to(out.log_probs.device());
+  BatchLoss r;
+  r.nll = -out.log_probs.gather(1, index.unsqueeze(1)).squeeze(1);
+  r.hit = out.log_probs.argmax(1).eq(index);
+  if (with_lm) r.lm_nll = LanguageModelNll(policy.scorer().model(), out, index);
+  return r;
+}
+
+// The command's verb ("go", "take", "put", "heat", ...): accuracy per verb says which decisions
+// the policy has not learned yet.
+std::string Verb(const rl::StepRecord& s) {
+  if (s.chosen < 0 || s.chosen >= static_cast<int>(s.candidates.size())) return "?";
+  const std::string& a = s.candidates[s.chosen];
+  return a.substr(0, a.find(' '));
 }
 
 }  // namespace
@@ -44,9 +82,9 @@ absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& polic
   for (size_t i = 0; i < steps.size(); i += batch_size) {
     std::vector<const rl::StepRecord*> batch;
     for (size_t k = i; k < std::min(steps.size(), i + batch_size); ++k) batch.push_back(&steps[k]);
-    VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(policy, batch));
-    nll += r.first.sum().item<double>();
-    hits += r.second.sum().item<double>();
+    VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(policy, batch, /*with_lm=*/false));
+    nll += r.nll.sum().item<double>();
+    hits += r.hit.sum().item<double>();
   }
   return std::make_pair(nll / steps.size(), hits / steps.size());
 }
@@ -79,22 +117,40 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
     if (o.minutes > 0 && minutes() > o.minutes) break;
     rng.Shuffle(order);
     policy->SetTraining(true);
-    double loss_sum = 0, hit_sum = 0;
+    double loss_sum = 0, hit_sum = 0, lm_sum = 0;
+    std::map<std::string, std::pair<int, int>> by_verb;  // verb -> (hits, decisions)
     for (size_t i = 0; i < order.size(); i += o.batch_size) {
       std::vector<const rl::StepRecord*> batch;
       for (size_t k = i; k < std::min(order.size(), i + o.batch_size); ++k)
         batch.push_back(&demos.steps[order[k]]);
-      VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(*policy, batch));
-      auto loss = r.first.mean();
+      VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(*policy, batch, o.lm_weight > 0));
+      auto loss = r.nll.mean();
+      if (o.lm_weight > 0) {
+        lm_sum += r.lm_nll.item<double>() * batch.size();
+        loss = loss + o.lm_weight * r.lm_nll;
+      }
       opt.zero_grad();
       loss.backward();
       torch::nn::utils::clip_grad_norm_(params, 1.0);
       opt.step();
-      loss_sum += loss.item<double>() * batch.size();
-      hit_sum += r.second.sum().item<double>();
+      loss_sum += r.nll.sum().item<double>();
+      hit_sum += r.hit.sum().item<double>();
+      auto hits = r.hit.to(torch::kCPU);
+      for (size_t k = 0; k < batch.size(); ++k) {
+        auto& tally = by_verb[Verb(*batch[k])];
+        tally.first += hits[k].item<bool>();
+        ++tally.second;
+      }
     }
     policy->SetTraining(false);
     const double loss = loss_sum / order.size(), acc = hit_sum / order.size();
+    nlohmann::json verb_json = nlohmann::json::object();
+    std::string verb_line;
+    for (const auto& [verb, tally] : by_verb) {
+      const double verb_acc = static_cast<double>(tally.first) / tally.second;
+      verb_json[verb] = {{"accuracy", verb_acc}, {"decisions", tally.second}};
+      absl::StrAppendFormat(&verb_line, " %s %.2f", verb, verb_acc);
+    }
 
     agent::EvaluationOptions eo;
     eo.split = env::Split::kValidSeen;
@@ -117,12 +173,15 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
     log.push_back({{"epoch", epoch},
                    {"loss", loss},
                    {"train_accuracy", acc},
+                   {"lm_nll", lm_sum / order.size()},
+                   {"train_accuracy_by_verb", verb_json},
                    {"valid_seen_success", success},
                    {"valid_seen", table.ToJson()},
                    {"minutes", minutes()}});
     say(absl::StrFormat(
-        "bc: epoch %d  loss %.3f  train acc %.3f  valid_seen success %.3f%s  (%.1f min)", epoch,
-        loss, acc, success, best ? "  best" : "", minutes()));
+        "bc: epoch %d  loss %.3f  train acc %.3f (%s)  valid_seen success %.3f%s  (%.1f min)",
+        epoch, loss, acc, absl::StripLeadingAsciiWhitespace(verb_line), success, best ? "  best" : "",
+        minutes()));
   }
   if (result.best_epoch < 0)
     return absl::DeadlineExceededError("BC ran no epoch within its time budget");

@@ -24,6 +24,9 @@ struct BcOptions {
   // Also train the base weights: only for the embedded random base, which has no pretraining to
   // keep. With a real checkpoint BC trains LoRA + value head as the paper does.
   bool train_base = false;
+  // > 0: add this weight x the next-token NLL of the prompts and expert actions to the loss (the
+  // embedded base has no pretraining; the prompt's past actions are the expert's earlier choices).
+  double lm_weight = 0;
   int eval_games = 60;  // valid_seen games per epoch (0 = all 140)
   int eval_envs = 8;
   agent::Describer* eval_describer = nullptr;  // how the validation episodes are described
@@ -41,6 +44,14 @@ struct BcResult {
 
 absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demonstrations& demos,
                                                const BcOptions& options);
+
+// Mean next-token NLL over every prompt token after the first and every token of the chosen
+// action, from a shared-mode scoring pass (`chosen` [B] int64): the same number a language model
+// run over each prompt + chosen action as one sequence gives. The prompt's past actions are the
+// expert's own earlier choices, so in BC this is dense extra supervision for a base that had no
+// language-model pretraining.
+torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model, const models::ScoringOutput& out,
+                               const torch::Tensor& chosen);
 
 // Mean -log pi(chosen) and accuracy (argmax == chosen) of `steps` under `policy`, no gradients.
 absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& policy,

@@ -104,12 +104,16 @@ ScoringOutput ActionScorer::ScoreShared(const std::vector<ScoringRequest>& batch
   }
   auto valid_t = torch::from_blob(valid.data(), {B, L}, torch::kUInt8).to(torch::kBool).to(device);
   KVCache cache;
-  auto embeds = prompt_embeds.defined() ? prompt_embeds : model_->Embed(ToTensor(ids, {B, L}, device));
+  auto ids_t = ToTensor(ids, {B, L}, device);
+  auto embeds = prompt_embeds.defined() ? prompt_embeds : model_->Embed(ids_t);
   auto hidden = model_->Forward(embeds, ToTensor(pos, {B, L}, device), valid_t, nullptr, &cache);
   cache.valid = valid_t;
   auto last_t = ToTensor(last, {B, 1, 1}, device).expand({B, 1, hidden.size(2)});
   ScoringOutput out;
   out.prompt_hidden = hidden.gather(1, last_t).squeeze(1);  // [B, H]
+  out.prompt_states = hidden;
+  out.prompt_ids = ids_t;
+  out.prompt_valid = valid_t;
   out.tokens_processed = 0;
   for (const auto& r : batch) out.tokens_processed += r.prompt.size();
 

@@ -33,6 +33,11 @@ struct ScoringOutput {
   torch::Tensor log_probs;       // [B, K] log pi = log_softmax(scores); -inf for padding
   torch::Tensor values;          // [B] (undefined without a value head)
   torch::Tensor prompt_hidden;   // [B, H] final hidden state of each prompt's last token
+  // Shared mode only: every prompt position's final hidden state [B, L, H], the (right-padded)
+  // prompt ids [B, L] and their mask, for a language-model loss on the prompts at no extra pass.
+  torch::Tensor prompt_states;
+  torch::Tensor prompt_ids;
+  torch::Tensor prompt_valid;
   int64_t tokens_processed = 0;  // tokens run through the decoder
 };
 

@@ -52,6 +52,21 @@ void CheckSplit(Split split, int games, double min_success) {
 TEST(ExpertTest, SolvesTrainGames) { CheckSplit(Split::kTrain, 600, 0.95); }
 TEST(ExpertTest, SolvesUnseenGames) { CheckSplit(Split::kValidUnseen, 134, 0.9); }
 
+TEST(ExpertTest, TakesTheLowestNumberedTargetWhereItStands) {
+  // The listing order is the game's internal object order; the expert must not depend on it, so
+  // that a policy reading the same view can imitate the choice.
+  auto e = Expert::Create(
+      "-= Welcome to TextWorld, ALFRED! =-\n\nYou are in the middle of a room. Looking quickly around you, you "
+      "see a countertop 1, a countertop 2, and a fridge 1.\n\nYour task is to: put some apple in fridge.",
+      DataVersion::k2_1_1);
+  ASSERT_TRUE(e.ok()) << e.status();
+  e->Observe("go to countertop 2", "You arrive at countertop 2. On the countertop 2, you see a apple 3, a knife 1, and a apple 2.");
+  EXPECT_EQ(e->NextAction(), "take apple 2 from countertop 2");
+  // Seen elsewhere but not here: go back to the first place listed that has one.
+  e->Observe("go to countertop 1", "You arrive at countertop 1. On the countertop 1, you see a bread 1.");
+  EXPECT_EQ(e->NextAction(), "go to countertop 2");
+}
+
 TEST(ExpertTest, ActsOnlyOnObservations) {
   // Two games with the same welcome text and feedback must get the same actions: the expert is
   // a function of the text it saw, so feeding it a transcript replays its choices.

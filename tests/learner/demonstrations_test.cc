@@ -162,5 +162,53 @@ TEST(DemonstrationsTest, EvaluateNllOnATinyPolicyIsFiniteAndBatchIndependent) {
   EXPECT_NEAR(one->first, want / d->steps.size(), 1e-5);
 }
 
+TEST(DemonstrationsTest, LanguageModelNllEqualsEachPromptPlusActionRunAsOneSequence) {
+  torch::set_num_threads(1);
+  torch::NoGradGuard no_grad;
+  DemonstrationOptions o;
+  o.demos_dir = MakeDemos();
+  o.perception = Perception::kTextOracle;
+  o.drop_look_inventory = false;
+  auto d = LoadDemonstrations(o);
+  ASSERT_TRUE(d.ok()) << d.status();
+  auto policy = agent::testing::LoadTiny();
+  ASSERT_NE(policy, nullptr);
+  agent::testing::Perturb(*policy, 6);
+
+  std::vector<agent::Decision> decisions;
+  std::vector<int64_t> chosen;
+  for (const auto& s : d->steps) {
+    decisions.push_back({s.goal, s.description, s.past_actions, s.candidates});
+    chosen.push_back(s.chosen);
+  }
+  auto out = policy->Score(decisions);
+  ASSERT_TRUE(out.ok()) << out.status();
+  models::LlamaModelImpl& model = policy->scorer().model();
+  const double got = LanguageModelNll(model, *out, torch::tensor(chosen, torch::kInt64)).item<double>();
+
+  // By hand: each prompt + its chosen action as one sequence through the plain decoder.
+  double nll = 0;
+  int64_t predicted = 0;
+  for (size_t i = 0; i < decisions.size(); ++i) {
+    auto request = policy->Tokenise(decisions[i]);
+    ASSERT_TRUE(request.ok());
+    std::vector<int64_t> seq(request->prompt.begin(), request->prompt.end());
+    for (int32_t id : request->candidates[chosen[i]]) seq.push_back(id);
+    const int64_t T = seq.size();
+    auto ids = torch::tensor(seq, torch::kInt64).view({1, T});
+    auto hidden = model.Forward(model.Embed(ids), torch::arange(T, torch::kInt64).view({1, T}),
+                                torch::ones({1, T}, torch::kBool), nullptr, nullptr);
+    auto logp = torch::log_softmax(model.Logits(hidden[0]).to(torch::kFloat32), -1);
+    for (int64_t t = 0; t + 1 < T; ++t) nll -= logp[t][seq[t + 1]].item<double>();
+    predicted += T - 1;
+  }
+  ASSERT_GT(predicted, 0);
+  EXPECT_NEAR(got, nll / predicted, 1e-5);
+  // A wrong choice changes it: the action tokens are part of the loss.
+  std::vector<int64_t> other(chosen);
+  for (size_t i = 0; i < other.size(); ++i) other[i] = (other[i] + 1) % decisions[i].candidates.size();
+  EXPECT_GT(std::abs(LanguageModelNll(model, *out, torch::tensor(other, torch::kInt64)).item<double>() - got), 1e-6);
+}
+
 }  // namespace
 }  // namespace viper::learner
