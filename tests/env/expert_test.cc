@@ -57,7 +57,7 @@ TEST(ExpertTest, TakesTheLowestNumberedTargetWhereItStands) {
   // that a policy reading the same view can imitate the choice.
   auto e = Expert::Create(
       "-= Welcome to TextWorld, ALFRED! =-\n\nYou are in the middle of a room. Looking quickly around you, you "
-      "see a countertop 1, a countertop 2, and a fridge 1.\n\nYour task is to: put some apple in fridge.",
+      "see a countertop 1, a countertop 2, and a fridge 1.\n\nYour task is to: put some apple on fridge.",
       DataVersion::k2_1_1);
   ASSERT_TRUE(e.ok()) << e.status();
   e->Observe("go to countertop 2", "You arrive at countertop 2. On the countertop 2, you see a apple 3, a knife 1, and a apple 2.");

@@ -132,6 +132,8 @@ TEST(WordAttributionTest, RanksTheOneTokenTheModelDependsOnFirst) {
     for (int32_t id : policy->tokenizer().Encode(probe.description, false)) {
       if (!keep.count(id) && !fixed.count(id)) embed[id].zero_();
     }
+    // A larger "apple" makes its (only) influence clearly measurable.
+    for (int32_t id : keep) embed[id].mul_(20);
   }
   auto a = AttributeActionToWords(*policy, probe, 1, {.n_steps = 50});
   ASSERT_TRUE(a.ok()) << a.status();
