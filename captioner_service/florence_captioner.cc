@@ -1,6 +1,9 @@
 #include "captioner_service/florence_captioner.h"
 
+#include <algorithm>
 #include <filesystem>
+#include <fstream>
+#include <vector>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
@@ -18,6 +21,53 @@ const absl::flat_hash_map<std::string, std::string>& FlorenceTaskPrompts() {
   return *kPrompts;
 }
 
+namespace {
+
+// SHA-256 of the weights file(s), first 16 hex digits: two models of the same shape have the same
+// file size, so the size alone let a caption cache outlive a retrained model. Files above 64 MiB
+// (a real Florence-2 is 0.5-1.5 GB) hash their size and three 4 MiB samples, which differ between
+// any two trainings, to keep loading fast.
+absl::StatusOr<std::string> WeightsFingerprint(const std::string& folder) {
+  namespace fs = std::filesystem;
+  std::vector<fs::path> files;
+  if (fs::exists(fs::path(folder) / "model.safetensors")) {
+    files.push_back(fs::path(folder) / "model.safetensors");
+  } else {
+    for (const auto& e : fs::directory_iterator(folder)) {
+      if (e.path().extension() == ".safetensors") files.push_back(e.path());
+    }
+    std::sort(files.begin(), files.end());
+  }
+  if (files.empty()) return absl::NotFoundError(absl::StrCat("no .safetensors weights in ", folder));
+  constexpr uint64_t kWhole = 64ull << 20, kSample = 4ull << 20;
+  Sha256 hash;
+  std::string buffer;
+  for (const fs::path& f : files) {
+    std::error_code ec;
+    const uint64_t size = fs::file_size(f, ec);
+    if (ec) return absl::NotFoundError(absl::StrCat("cannot stat ", f.string(), ": ", ec.message()));
+    std::ifstream in(f, std::ios::binary);
+    if (!in) return absl::NotFoundError(absl::StrCat("cannot read ", f.string()));
+    hash.Update(absl::StrCat(f.filename().string(), ":", size, ";"));
+    std::vector<std::pair<uint64_t, uint64_t>> ranges;  // (offset, length)
+    if (size <= kWhole) {
+      ranges.push_back({0, size});
+    } else {
+      ranges = {{0, kSample}, {size / 2 - kSample / 2, kSample}, {size - kSample, kSample}};
+    }
+    for (const auto& [offset, length] : ranges) {
+      buffer.resize(length);
+      in.seekg(static_cast<std::streamoff>(offset));
+      in.read(buffer.data(), static_cast<std::streamsize>(length));
+      if (!in) return absl::DataLossError(absl::StrCat("short read of ", f.string()));
+      hash.Update(buffer);
+    }
+  }
+  return hash.HexDigest().substr(0, 16);
+}
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<FlorenceCaptioner>> FlorenceCaptioner::Load(const std::string& folder,
                                                                            torch::Device device) {
   std::unique_ptr<FlorenceCaptioner> c(new FlorenceCaptioner());
@@ -33,11 +83,9 @@ absl::StatusOr<std::unique_ptr<FlorenceCaptioner>> FlorenceCaptioner::Load(const
   c->processor_ = *proc;
   c->device_ = device;
   // The model id names the folder and the weights' content, so caches never mix two models.
-  std::string weights = folder + "/model.safetensors";
-  std::error_code ec;
-  const auto size = std::filesystem::file_size(weights, ec);
-  c->model_id_ = absl::StrCat(std::filesystem::path(folder).filename().string(), "@",
-                              ec ? std::string("sharded") : absl::StrCat(size));
+  auto fingerprint = WeightsFingerprint(folder);
+  if (!fingerprint.ok()) return fingerprint.status();
+  c->model_id_ = absl::StrCat(std::filesystem::path(folder).filename().string(), "@", *fingerprint);
   return c;
 }
 

@@ -9,6 +9,7 @@
 #include "absl/strings/str_format.h"
 #include "agent/prompt.h"
 #include "common/file_io.h"
+#include "common/hash.h"
 #include "common/status_macros.h"
 #include "nlohmann/json.hpp"
 
@@ -56,19 +57,29 @@ absl::StatusOr<captioner::Image> ReadPng(const std::string& path) {
 }
 
 // Captions of every frame key ("train_0003/frame_001.png"), from captions.json when it was made by
-// the same model, else computed and stored.
+// the same model for the same frame bytes (a rewritten demonstrations folder reuses the keys),
+// else computed and stored.
 absl::Status FillCaptions(const DemonstrationOptions& o, const std::vector<std::string>& keys,
                           std::map<std::string, std::string>* captions, int* computed) {
   if (o.captioner == nullptr)
     return absl::InvalidArgumentError("perception caption needs a captioner");
   const std::string path = (fs::path(o.demos_dir) / "captions.json").string();
   const std::string model_id = o.captioner->model_id();
+  std::map<std::string, std::string> frame_hash;
+  for (const auto& k : keys) {
+    VIPER_ASSIGN_OR_RETURN(std::string bytes, ReadTextFile((fs::path(o.demos_dir) / k).string()));
+    frame_hash[k] = Sha256Hex(bytes);
+  }
   if (fs::exists(path)) {
     VIPER_ASSIGN_OR_RETURN(nlohmann::json j, ReadJson(path));
-    if (j.value("model_id", "") == model_id && j.contains("captions") &&
-        j["captions"].is_object()) {
+    if (j.value("model_id", "") == model_id && j.contains("captions") && j["captions"].is_object() &&
+        j.contains("frames") && j["frames"].is_object()) {
+      const nlohmann::json& frames = j["frames"];
       for (auto it = j["captions"].begin(); it != j["captions"].end(); ++it) {
-        if (it.value().is_string()) (*captions)[it.key()] = it.value().get<std::string>();
+        auto h = frame_hash.find(it.key());
+        const bool same_frame = h != frame_hash.end() && frames.contains(it.key()) &&
+                                frames[it.key()].is_string() && frames[it.key()].get<std::string>() == h->second;
+        if (same_frame && it.value().is_string()) (*captions)[it.key()] = it.value().get<std::string>();
       }
     }
   }
@@ -92,7 +103,7 @@ absl::Status FillCaptions(const DemonstrationOptions& o, const std::vector<std::
     }
   }
   if (!missing.empty()) {
-    nlohmann::json j = {{"model_id", model_id}, {"captions", *captions}};
+    nlohmann::json j = {{"model_id", model_id}, {"captions", *captions}, {"frames", frame_hash}};
     VIPER_RETURN_IF_ERROR(WriteFileAtomically(path, j.dump(1)));
   }
   return absl::OkStatus();

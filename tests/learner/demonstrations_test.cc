@@ -5,8 +5,11 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <torch/torch.h>
 
+#include "captioner_service/fake_captioner.h"
 #include "learner/bc_trainer.h"
 #include "nlohmann/json.hpp"
 #include "tests/agent/test_policy.h"
@@ -208,6 +211,46 @@ TEST(DemonstrationsTest, LanguageModelNllEqualsEachPromptPlusActionRunAsOneSeque
   std::vector<int64_t> other(chosen);
   for (size_t i = 0; i < other.size(); ++i) other[i] = (other[i] + 1) % decisions[i].candidates.size();
   EXPECT_GT(std::abs(LanguageModelNll(model, *out, torch::tensor(other, torch::kInt64)).item<double>() - got), 1e-6);
+}
+
+TEST(DemonstrationsTest, CaptionsAreReusedOnlyForTheSameModelAndFrameBytes) {
+  DemonstrationOptions o;
+  o.demos_dir = MakeDemos();
+  const fs::path dir(o.demos_dir);
+  auto write_frame = [&](int t, int grey) {
+    cv::Mat img(8, 8, CV_8UC3, cv::Scalar(grey, grey, grey));
+    ASSERT_TRUE(cv::imwrite((dir / "train_0000" / ("frame_00" + std::to_string(t) + ".png")).string(), img));
+  };
+  for (int t = 0; t < 4; ++t) write_frame(t, 10 * (t + 1));
+  captioner::FakeCaptioner fake;
+  o.perception = Perception::kCaption;
+  o.captioner = &fake;
+  auto first = LoadDemonstrations(o);
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_EQ(first->captioned_frames, 4);  // every frame of the won episode
+  EXPECT_EQ(first->steps[0].description, "mean colour 20 20 20");
+
+  auto again = LoadDemonstrations(o);
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->captioned_frames, 0);
+  EXPECT_EQ(again->steps[0].description, "mean colour 20 20 20");
+
+  // The folder rewritten with other frames under the same names: those are captioned afresh.
+  write_frame(1, 77);
+  auto rewritten = LoadDemonstrations(o);
+  ASSERT_TRUE(rewritten.ok()) << rewritten.status();
+  EXPECT_EQ(rewritten->captioned_frames, 1);
+  EXPECT_EQ(rewritten->steps[0].description, "mean colour 77 77 77");
+  EXPECT_EQ(rewritten->steps[1].description, "mean colour 40 40 40");
+
+  // Another model: everything again.
+  captioner::FakeCaptionerOptions other_options;
+  other_options.model_id = "fake-captioner/other";
+  captioner::FakeCaptioner other(other_options);
+  o.captioner = &other;
+  auto other_model = LoadDemonstrations(o);
+  ASSERT_TRUE(other_model.ok()) << other_model.status();
+  EXPECT_EQ(other_model->captioned_frames, 4);
 }
 
 }  // namespace
