@@ -26,7 +26,7 @@ learner:
   keep_checkpoints: 3
   metrics_port: 9470
 ppo:
-  epochs: 2
+  epochs: 4
   minibatch_size: 120
   clip: 0.2
   entropy_coef: 0.01
@@ -34,7 +34,8 @@ ppo:
   max_grad_norm: 0.5
   gamma: 0.99
   lambda: 0.99
-  learning_rate: 0.0003
+  learning_rate: 0.002
+  target_kl: 0.01
 actors:
   count: 2
   envs_per_actor: 4

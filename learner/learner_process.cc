@@ -262,10 +262,11 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
                            counter("episodes_lost_version"));
     csv.flush();
     say(absl::StrFormat("update %d/%d  v%d  %.1f steps/s  episodes %d  success %.2f  | pi %.4f  v %.4f  ent %.3f  "
-                        "kl %.4f  clip %.3f  | stale %d  %.1f s",
+                        "kl %.4f  clip %.3f  mb %d%s  | stale %d  %.1f s",
                         state.updates, c.updates, state.policy_version, steps / std::max(1e-9, cycle_s), batch.size(),
                         success, stats.policy_loss, stats.value_loss, stats.entropy, stats.approx_kl,
-                        stats.clip_fraction, counter("episodes_stale"), update_s));
+                        stats.clip_fraction, stats.minibatches, stats.stopped_early ? " (kl stop)" : "",
+                        counter("episodes_stale"), update_s));
     if (state.updates % c.checkpoint_every == 0) {
       VIPER_RETURN_IF_ERROR(checkpoint(intake->consumed_offset()));
       last_checkpoint = state.updates;

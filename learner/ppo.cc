@@ -50,7 +50,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
   for (size_t i = 0; i < order.size(); ++i) order[i] = i;
   PpoStats stats;
   const size_t mb = std::max(1, options_.minibatch_size);
-  for (int epoch = 0; epoch < options_.epochs; ++epoch) {
+  for (int epoch = 0; epoch < options_.epochs && !stats.stopped_early; ++epoch) {
     rng.Shuffle(order);
     for (size_t start = 0; start < order.size(); start += mb) {
       const size_t end = std::min(order.size(), start + mb);
@@ -108,6 +108,12 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       auto terms = torch::tensor({loss_policy.item<float>(), loss_value.item<float>(), entropy.item<float>(),
                                   static_cast<float>(kl), static_cast<float>(clipped)});
       if (all_reduce_) all_reduce_(terms);
+      // Every rank sees the same summed KL, so all stop at the same minibatch.
+      if (options_.target_kl > 0 && terms[3].item<double>() > 1.5 * options_.target_kl) {
+        optimizer_->zero_grad();
+        stats.stopped_early = true;
+        break;
+      }
       stats.grad_norm += torch::nn::utils::clip_grad_norm_(params_, options_.max_grad_norm);
       optimizer_->step();
       stats.policy_loss += terms[0].item<double>();

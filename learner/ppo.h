@@ -28,6 +28,10 @@ struct PpoOptions {
   double lambda = 0.99;
   double learning_rate = 1e-4;
   bool normalise_advantages = true;
+  // > 0: stop this update's remaining minibatches once a minibatch's approx-KL to the behaviour
+  // policy exceeds 1.5 x target_kl (that minibatch is not applied), as Stable-Baselines3 does.
+  // With few episodes per update a noisy batch otherwise drags a good BC policy far away.
+  double target_kl = 0;
 };
 
 struct PpoSample {
@@ -42,7 +46,8 @@ std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes,
 struct PpoStats {
   double policy_loss = 0, value_loss = 0, entropy = 0, approx_kl = 0, clip_fraction = 0, grad_norm = 0;
   int64_t samples = 0;
-  int minibatches = 0;
+  int minibatches = 0;        // minibatches applied
+  bool stopped_early = false;  // target_kl reached before all epochs ran
 };
 
 class PpoTrainer {

@@ -1,5 +1,7 @@
 #include "learner/run_config.h"
 
+#include <cmath>
+
 #include <cstdlib>
 #include <functional>
 #include <algorithm>
@@ -39,7 +41,8 @@ nlohmann::json RunConfig::TrainingFingerprint() const {
           {"ppo", {{"epochs", ppo.epochs}, {"minibatch_size", ppo.minibatch_size}, {"clip", ppo.clip},
                    {"entropy_coef", ppo.entropy_coef}, {"value_coef", ppo.value_coef},
                    {"max_grad_norm", ppo.max_grad_norm}, {"gamma", ppo.gamma}, {"lambda", ppo.lambda},
-                   {"learning_rate", ppo.learning_rate}, {"normalise_advantages", ppo.normalise_advantages}}}};
+                   {"learning_rate", ppo.learning_rate}, {"normalise_advantages", ppo.normalise_advantages},
+                   {"target_kl", ppo.target_kl}}}};
 }
 
 int RunConfig::ActorStepsPerVersion() const {
@@ -66,6 +69,7 @@ absl::Status RunConfig::Validate() const {
   if (!(ppo.clip > 0) || !(ppo.learning_rate > 0) || !(ppo.max_grad_norm > 0)) {
     return bad("ppo.clip, ppo.learning_rate and ppo.max_grad_norm must be > 0");
   }
+  if (!(ppo.target_kl >= 0) || !std::isfinite(ppo.target_kl)) return bad("ppo.target_kl must be a finite number >= 0 (0 = off)");
   if (!(ppo.gamma >= 0 && ppo.gamma <= 1) || !(ppo.lambda >= 0 && ppo.lambda <= 1)) return bad("ppo.gamma and ppo.lambda must be in [0, 1]");
   if (actors < 0 || actors > 256) return bad("actors.count must be 0..256");
   if (envs_per_actor < 1 || envs_per_actor > 256) return bad("actors.envs_per_actor must be 1..256");
@@ -105,7 +109,8 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                {"clip", Bind(&c.ppo.clip)}, {"entropy_coef", Bind(&c.ppo.entropy_coef)},
                {"value_coef", Bind(&c.ppo.value_coef)}, {"max_grad_norm", Bind(&c.ppo.max_grad_norm)},
                {"gamma", Bind(&c.ppo.gamma)}, {"lambda", Bind(&c.ppo.lambda)},
-               {"learning_rate", Bind(&c.ppo.learning_rate)}, {"normalise_advantages", Bind(&c.ppo.normalise_advantages)}}},
+               {"learning_rate", Bind(&c.ppo.learning_rate)}, {"normalise_advantages", Bind(&c.ppo.normalise_advantages)},
+               {"target_kl", Bind(&c.ppo.target_kl)}}},
       {"actors", {{"count", Bind(&c.actors)}, {"envs_per_actor", Bind(&c.envs_per_actor)},
                   {"split", Bind(&c.actor_split)}, {"metrics_port_base", Bind(&c.actor_metrics_port_base)},
                   {"steps_per_version", Bind(&c.steps_per_version)}}},

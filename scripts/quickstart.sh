@@ -12,27 +12,28 @@ cd "$(dirname "$0")/.."
 SMOKE=0
 [ "${1:-}" = "--smoke" ] && SMOKE=1
 start=$(date +%s)
+stage() { echo "== [$1] $2  (at $(( $(date +%s) - start )) s)"; }
 scripts/install_deps.sh
 scripts/build.sh viper
 VIPER=build/cli/viper
 if [ $SMOKE = 1 ]; then OUT=runs/quickstart-smoke; else OUT=runs/quickstart; fi
 mkdir -p "$OUT"
 
-echo "== [1/11] environment: valid_unseen statistics"
+stage 1/11 "environment: valid_unseen statistics"
 $VIPER env stats --split valid_unseen
-echo "== [2/11] expert on valid_unseen (the OOD split)"
+stage 2/11 "expert on valid_unseen (the OOD split)"
 $VIPER expert --split valid_unseen
-echo "== [3/11] expert demonstrations with frames"
+stage 3/11 "expert demonstrations with frames"
 LIMIT=$([ $SMOKE = 1 ] && echo 12 || echo 600)
 $VIPER expert --split train --limit "$LIMIT" --out "$OUT/demos"
-echo "== [4/11] contact sheet of 16 frames"
+stage 4/11 "contact sheet of 16 frames"
 $VIPER env contact-sheet --split valid_unseen --frames 16 --out "$OUT/contact_sheet.png"
 if [ $SMOKE = 1 ]; then
   CAPTIONER=$OUT/captioner; MINUTES=0.4; FRAMES=48; CAPTION_GAMES=200
 else
   CAPTIONER=runs/captioner; MINUTES=9; FRAMES=600; CAPTION_GAMES=2000
 fi
-echo "== [5/11] captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
+stage 5/11 "captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
 if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then
   echo "using the captioner trained earlier ($CAPTIONER/training_info.json)"
 else
@@ -40,23 +41,23 @@ else
   # (valid_unseen object-mention P/R 0.79/0.80 instead of 0.77/0.77).
   $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES --games $CAPTION_GAMES --threads 2
 fi
-echo "== [6/11] captioner: object-mention precision/recall on valid_unseen frames"
+stage 6/11 "captioner: object-mention precision/recall on valid_unseen frames"
 $VIPER captioner eval --model "$CAPTIONER" --split valid_unseen --max-frames $FRAMES
-echo "== [7/11] policy: tiny Llama + WordLevel tokenizer from the environment's vocabulary, random init"
+stage 7/11 "policy: tiny Llama + WordLevel tokenizer from the environment's vocabulary, random init"
 $VIPER policy init --out "$OUT/policy-init"
-echo "== [8/11] behavioural cloning on captioned demonstrations (best valid_seen epoch kept)"
+stage 8/11 "behavioural cloning on captioned demonstrations (best valid_seen epoch kept)"
 if [ $SMOKE = 1 ]; then BC_FLAGS="--epochs 1 --eval-games 6"; else BC_FLAGS="--epochs 5 --lr 3e-3 --eval-games 40 --threads 2"; fi
 rm -rf "$OUT/bc"
 $VIPER learner bc --policy "$OUT/policy-init" --demos "$OUT/demos" --out "$OUT/bc" \
   --perception caption --captioner "$CAPTIONER" $BC_FLAGS
-echo "== [9/11] PPO on the local cluster: captioning service + learner + 2 actors (processes)"
+stage 9/11 "PPO on the local cluster: captioning service + learner + 2 actors (processes)"
 if [ $SMOKE = 1 ]; then CONFIG=configs/quickstart-smoke.yaml; else CONFIG=configs/quickstart.yaml; fi
 RUN=runs/$(sed -n 's/^  name: *//p' "$CONFIG" | head -1)
 rm -rf "$RUN"   # a fresh PPO run on top of this BC policy (a crashed run resumes if not removed)
 $VIPER cluster --config "$CONFIG"
 PPO_CKPT=$(ls -d "$RUN"/checkpoints/ckpt-* | tail -1)
 $VIPER learner audit --run "$RUN"
-echo "== [10/11] evaluation on valid_unseen (greedy), laid out like the paper's Table 1"
+stage 10/11 "evaluation on valid_unseen (greedy), laid out like the paper's Table 1"
 GAMES=$([ $SMOKE = 1 ] && echo 12 || echo 0)
 {
   $VIPER eval --agents expert,random --split valid_unseen --max-games $GAMES --json > "$OUT/eval_baselines.json"
@@ -82,7 +83,7 @@ table = "\n".join(lines)
 open(f"{out}/table.md", "w").write(table + "\n")
 print(table)
 PY
-echo "== [11/11] explanations: integrated gradients of the BC+PPO policy's decisions on valid_unseen game 0"
+stage 11/11 "explanations: integrated gradients of the BC+PPO policy's decisions on valid_unseen game 0"
 EXPLAIN_STEPS=$([ $SMOKE = 1 ] && echo 3 || echo 0)
 $VIPER explain --checkpoint "$PPO_CKPT" --captioner "$CAPTIONER" --split valid_unseen --game 0 \
   --max-steps $EXPLAIN_STEPS --out "$OUT/explain/valid_unseen-0"

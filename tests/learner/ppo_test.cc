@@ -101,6 +101,31 @@ TEST_F(PpoTest, UpdateChangesTheTrainableParametersAndReportsFiniteStats) {
   EXPECT_EQ(trainer.Update({}, 1).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
+TEST_F(PpoTest, TargetKlStopsTheUpdateOnceThePolicyHasMovedTooFar) {
+  auto run = [](double target_kl) {
+    auto policy = LoadTiny();
+    Perturb(*policy, 1);
+    PpoOptions o;
+    o.epochs = 6;
+    o.minibatch_size = 5;  // 20 samples: 4 minibatches per epoch, 24 in all
+    o.learning_rate = 0.05;
+    o.target_kl = target_kl;
+    PpoTrainer trainer(policy.get(), o);
+    auto stats = trainer.Update(SyntheticEpisodes(4, 5), /*shuffle_seed=*/9);
+    EXPECT_TRUE(stats.ok()) << stats.status();
+    return *stats;
+  };
+  const PpoStats off = run(0);
+  EXPECT_FALSE(off.stopped_early);
+  EXPECT_EQ(off.minibatches, 24);
+  const PpoStats on = run(1e-4);
+  EXPECT_TRUE(on.stopped_early);
+  EXPECT_LT(on.minibatches, 24);
+  const PpoStats loose = run(1e9);  // a bound never reached changes nothing
+  EXPECT_FALSE(loose.stopped_early);
+  EXPECT_EQ(loose.minibatches, 24);
+}
+
 int FreePort() {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in addr{};
