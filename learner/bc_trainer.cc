@@ -135,10 +135,11 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
       opt.step();
       loss_sum += r.nll.sum().item<double>();
       hit_sum += r.hit.sum().item<double>();
-      auto hits = r.hit.to(torch::kCPU);
+      const torch::Tensor hits = r.hit.to(torch::kCPU).contiguous();
+      const bool* hit = hits.data_ptr<bool>();
       for (size_t k = 0; k < batch.size(); ++k) {
         auto& tally = by_verb[Verb(*batch[k])];
-        tally.first += hits[k].item<bool>();
+        tally.first += hit[k];
         ++tally.second;
       }
     }

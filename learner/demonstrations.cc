@@ -46,8 +46,10 @@ absl::StatusOr<nlohmann::json> ReadJson(const std::string& path) {
   return j;
 }
 
-absl::StatusOr<captioner::Image> ReadPng(const std::string& path) {
-  cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
+// `bytes`: the file's contents (read once, also hashed for the caption cache); `path` names it.
+absl::StatusOr<captioner::Image> DecodePng(const std::string& bytes, const std::string& path) {
+  cv::Mat raw(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data()));
+  cv::Mat bgr = cv::imdecode(raw, cv::IMREAD_COLOR);
   if (bgr.empty()) return absl::InvalidArgumentError(absl::StrCat(path, ": cannot decode image"));
   cv::Mat rgb;
   cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
@@ -65,10 +67,10 @@ absl::Status FillCaptions(const DemonstrationOptions& o, const std::vector<std::
     return absl::InvalidArgumentError("perception caption needs a captioner");
   const std::string path = (fs::path(o.demos_dir) / "captions.json").string();
   const std::string model_id = o.captioner->model_id();
-  std::map<std::string, std::string> frame_hash;
+  std::map<std::string, std::string> frame_bytes, frame_hash;
   for (const auto& k : keys) {
-    VIPER_ASSIGN_OR_RETURN(std::string bytes, ReadTextFile((fs::path(o.demos_dir) / k).string()));
-    frame_hash[k] = Sha256Hex(bytes);
+    VIPER_ASSIGN_OR_RETURN(frame_bytes[k], ReadTextFile((fs::path(o.demos_dir) / k).string()));
+    frame_hash[k] = Sha256Hex(frame_bytes[k]);
   }
   if (fs::exists(path)) {
     VIPER_ASSIGN_OR_RETURN(nlohmann::json j, ReadJson(path));
@@ -90,7 +92,7 @@ absl::Status FillCaptions(const DemonstrationOptions& o, const std::vector<std::
     std::vector<captioner::Image> images;
     const size_t end = std::min(missing.size(), i + o.caption_batch);
     for (size_t k = i; k < end; ++k) {
-      VIPER_ASSIGN_OR_RETURN(auto img, ReadPng((fs::path(o.demos_dir) / missing[k]).string()));
+      VIPER_ASSIGN_OR_RETURN(auto img, DecodePng(frame_bytes[missing[k]], (fs::path(o.demos_dir) / missing[k]).string()));
       images.push_back(std::move(img));
     }
     std::vector<const captioner::Image*> ptrs;

@@ -131,17 +131,29 @@ TEST(DemonstrationsTest, Errors) {
   EXPECT_THAT(std::string(ParsePerception("vision").status().message()), HasSubstr("vision"));
 }
 
-TEST(DemonstrationsTest, EvaluateNllOnATinyPolicyIsFiniteAndBatchIndependent) {
-  torch::set_num_threads(1);
-  DemonstrationOptions o;
-  o.demos_dir = MakeDemos();
-  o.perception = Perception::kTextOracle;
-  o.drop_look_inventory = false;
-  auto d = LoadDemonstrations(o);
-  ASSERT_TRUE(d.ok()) << d.status();
-  auto policy = agent::testing::LoadTiny();
-  ASSERT_NE(policy, nullptr);
-  agent::testing::Perturb(*policy, 6);
+// The text-oracle demonstrations (look kept) and a perturbed tiny policy to score them.
+class TinyPolicyOnDemosTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    torch::set_num_threads(1);
+    DemonstrationOptions o;
+    o.demos_dir = MakeDemos();
+    o.perception = Perception::kTextOracle;
+    o.drop_look_inventory = false;
+    auto loaded = LoadDemonstrations(o);
+    ASSERT_TRUE(loaded.ok()) << loaded.status();
+    demos_ = std::move(*loaded);
+    d = &demos_;
+    policy = agent::testing::LoadTiny();
+    ASSERT_NE(policy, nullptr);
+    agent::testing::Perturb(*policy, 6);
+  }
+  Demonstrations demos_;
+  Demonstrations* d = nullptr;
+  std::unique_ptr<agent::Policy> policy;
+};
+
+TEST_F(TinyPolicyOnDemosTest, EvaluateNllOnATinyPolicyIsFiniteAndBatchIndependent) {
 
   auto one = EvaluateNll(*policy, d->steps, 1);
   auto all = EvaluateNll(*policy, d->steps, 8);
@@ -165,18 +177,8 @@ TEST(DemonstrationsTest, EvaluateNllOnATinyPolicyIsFiniteAndBatchIndependent) {
   EXPECT_NEAR(one->first, want / d->steps.size(), 1e-5);
 }
 
-TEST(DemonstrationsTest, LanguageModelNllEqualsEachPromptPlusActionRunAsOneSequence) {
-  torch::set_num_threads(1);
+TEST_F(TinyPolicyOnDemosTest, LanguageModelNllEqualsEachPromptPlusActionRunAsOneSequence) {
   torch::NoGradGuard no_grad;
-  DemonstrationOptions o;
-  o.demos_dir = MakeDemos();
-  o.perception = Perception::kTextOracle;
-  o.drop_look_inventory = false;
-  auto d = LoadDemonstrations(o);
-  ASSERT_TRUE(d.ok()) << d.status();
-  auto policy = agent::testing::LoadTiny();
-  ASSERT_NE(policy, nullptr);
-  agent::testing::Perturb(*policy, 6);
 
   std::vector<agent::Decision> decisions;
   std::vector<int64_t> chosen;
