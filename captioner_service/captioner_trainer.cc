@@ -26,7 +26,8 @@ int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) { return stat
 
 // A tiny Florence-2: the base's four-stage DaViT layout and BART encoder-decoder, small widths.
 models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size, const std::vector<int64_t>& dims,
-                                            const std::vector<int64_t>& depths, int window) {
+                                            const std::vector<int64_t>& depths, const std::vector<int64_t>& strides,
+                                            int window) {
   models::Florence2Config c = models::TinyFlorence2Config(vocab_size, /*d_model=*/128, /*layers=*/2, /*heads=*/4,
                                                           /*ffn_dim=*/256, /*window_size=*/window);
   c.vision.embed_dim = dims;
@@ -35,6 +36,7 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size, 
   for (int64_t d : dims) c.vision.num_heads.push_back(std::clamp<int64_t>(d / 16, 1, 4));
   c.vision.num_groups = c.vision.num_heads;
   c.vision.depths = depths;
+  c.vision.patch_stride = strides;
   c.vision.projection_dim = 128;
   c.text.max_position_embeddings = 128;
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
@@ -64,10 +66,15 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   fo.split = env::Split::kTrain;
   fo.max_games = o.max_games;
   fo.seed = env::kDefaultGenerationSeed;
-  // Each stage's feature grid: stride 4, then 2 per later stage (the patch-embedding convs'
-  // padding rounds up). Regions are counted on the finest grid that is supervised.
+  // Each stage's feature grid, as the patch-embedding convs (kernel 7 pad 3, then kernel 3 pad 1)
+  // produce it. Regions are counted on the finest grid that is supervised.
+  if (o.vision_strides.size() != 4) return absl::InvalidArgumentError("vision_strides: four strides expected");
   std::vector<int> stage_grid;
-  for (int s = 0, g = o.image_size; s < 4; ++s) stage_grid.push_back(g = (g + (s == 0 ? 3 : 1)) / (s == 0 ? 4 : 2));
+  for (int s = 0, g = o.image_size; s < 4; ++s) {
+    const int kernel = s == 0 ? 7 : 3, pad = s == 0 ? 3 : 1;
+    if (o.vision_strides[s] < 1) return absl::InvalidArgumentError("vision_strides must be >= 1");
+    stage_grid.push_back(g = (g + 2 * pad - kernel) / static_cast<int>(o.vision_strides[s]) + 1);
+  }
   const int grid = stage_grid[3];
   const int first_stage = std::clamp(o.aux_first_stage, 1, 3);
   fo.region_grid = stage_grid[first_stage];
@@ -92,7 +99,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
 
   ImageProcessorConfig proc;
   proc.size = o.image_size;
-  models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o.image_size, o.vision_dims, o.vision_depths, o.window_size);
+  models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o.image_size, o.vision_dims, o.vision_depths,
+                                                        o.vision_strides, o.window_size);
   auto model = models::Florence2ModelImpl::Random(config, o.seed);
   model->SetTrainable(true);
   model->train();
@@ -303,7 +311,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                          {"final_loss_ema", ema}, {"seconds", elapsed()}, {"image_size", o.image_size},
                          {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate},
                          {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
-                         {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths}, {"window_size", o.window_size}};
+                         {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
+                         {"vision_strides", o.vision_strides}, {"window_size", o.window_size}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";
   say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir, elapsed()));
   return absl::OkStatus();

@@ -37,6 +37,9 @@ struct CaptionerTrainOptions {
   // blocks at stride 4 took most of the step time; a wider stage-0 conv costs little.
   std::vector<int64_t> vision_dims = {32, 32, 64, 128};
   std::vector<int64_t> vision_depths = {0, 1, 1, 1};
+  // Patch-embedding strides of the four stages; Florence-2's are 4, 2, 2, 2 (768 px -> 24 x 24
+  // image tokens). A small input keeps more tokens with a stride of 1 in the last stages.
+  std::vector<int64_t> vision_strides = {4, 2, 2, 2};
   int window_size = 6;         // DaViT window attention size
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   uint64_t seed = 1;

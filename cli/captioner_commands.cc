@@ -51,6 +51,8 @@ int CaptionerTrain(const Args& args) {
   p.AddInt("aux-first-stage", d.aux_first_stage, "also supervise presence on DaViT stages from this one (1-3; 3 = image tokens only)");
   p.AddString("vision-dims", absl::StrJoin(d.vision_dims, ","), "DaViT stage widths, comma-separated (four stages)");
   p.AddString("vision-depths", absl::StrJoin(d.vision_depths, ","), "DaViT blocks per stage, comma-separated (0 = just the patch embedding)");
+  p.AddString("vision-strides", absl::StrJoin(d.vision_strides, ","),
+              "DaViT patch-embedding strides per stage, comma-separated (Florence-2: 4,2,2,2)");
   p.AddInt("window", d.window_size, "DaViT window attention size");
   p.AddDouble("vision-lr-scale", d.vision_lr_scale, "vision-side learning rate relative to --lr");
   p.AddInt("threads", d.threads, "torch intra-op threads (1 is faster when the cores are shared)");
@@ -81,9 +83,10 @@ int CaptionerTrain(const Args& args) {
     return out->size() == 4;
   };
   if (!int_list("vision-dims", 1, &o.vision_dims) || !int_list("vision-depths", 0, &o.vision_depths) ||
+      !int_list("vision-strides", 1, &o.vision_strides) ||
       o.window_size < 1) {
     return Fail(absl::InvalidArgumentError("--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
-                                           "--window >= 1"));
+                                           "--vision-strides: four strides >= 1, --window >= 1"));
   }
   if (o.minutes <= 0 || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
     return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));

@@ -12,6 +12,11 @@ ValueHeadImpl::ValueHeadImpl(int64_t hidden_size, int64_t width, uint64_t seed)
   fc1_ = register_module("fc1", torch::nn::Linear(hidden_size, width));
   fc2_ = register_module("fc2", torch::nn::Linear(width, width));
   out_ = register_module("out", torch::nn::Linear(width, 1));
+  // A fresh critic predicts 0 for every state: with random output weights its first value loss
+  // is ~10 on 0/1 returns, and that gradient fills the shared grad-norm clip of the first updates.
+  torch::NoGradGuard no_grad;
+  out_->weight.zero_();
+  out_->bias.zero_();
 }
 
 torch::Tensor ValueHeadImpl::forward(const torch::Tensor& hidden) {

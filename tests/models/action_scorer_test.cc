@@ -30,12 +30,20 @@ std::vector<ScoringRequest> MixedBatch(uint64_t seed) {
   return batch;
 }
 
+// A fresh head predicts 0 everywhere; random weights make its comparison meaningful.
+ValueHead RandomValueHead(int64_t hidden, int64_t width, uint64_t seed) {
+  ValueHead head(hidden, width, seed);
+  torch::NoGradGuard ng;
+  for (auto& p : head->parameters()) p.copy_(torch::randn(p.sizes()) * 0.2);
+  return head;
+}
+
 class ScorerEquivalenceTest : public ::testing::TestWithParam<bool> {};
 
 TEST_P(ScorerEquivalenceTest, SharedEqualsNaive) {
   auto model = LlamaModelImpl::Random(TinyConfig(/*sliding_window=*/GetParam()), 11);
   EnableRandomLora(*model, 12);
-  ActionScorer scorer(model, ValueHead(64, 32, 3), ScoreNormalisation::kTokenMean);
+  ActionScorer scorer(model, RandomValueHead(64, 32, 3), ScoreNormalisation::kTokenMean);
   torch::NoGradGuard no_grad;
   auto batch = MixedBatch(5);
   auto shared = scorer.Score(batch, ScoringMode::kShared);
@@ -49,6 +57,7 @@ TEST_P(ScorerEquivalenceTest, SharedEqualsNaive) {
   auto finite = shared->candidate_mask;
   const double d_pi = (shared->log_probs.masked_select(finite) - naive->log_probs.masked_select(finite)).abs().max().item<double>();
   EXPECT_LE(d_pi, 1e-4);
+  EXPECT_GT(shared->values.abs().max().item<double>(), 1e-3);
   EXPECT_LE((shared->values - naive->values).abs().max().item<double>(), 1e-4);
   EXPECT_LT(shared->tokens_processed, naive->tokens_processed);
   // The distribution over each prompt's candidates sums to one.
