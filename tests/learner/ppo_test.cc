@@ -126,6 +126,56 @@ TEST_F(PpoTest, TargetKlStopsTheUpdateOnceThePolicyHasMovedTooFar) {
   EXPECT_EQ(loose.minibatches, 24);
 }
 
+// A one-step bandit on one decision: only candidate 1 is rewarded. Every candidate is tried
+// equally often with the current policy's log-probabilities as behaviour; a few updates must
+// move probability onto the rewarded action (and the critic towards the mean reward).
+TEST_F(PpoTest, UpdatesMoveProbabilityOntoTheRewardedAction) {
+  auto policy = LoadTiny();
+  ASSERT_NE(policy, nullptr);
+  Perturb(*policy, 2);
+  const agent::Decision d = agent::testing::SampleDecision(0);
+  auto scored = [&] {
+    auto out = policy->Score({d});
+    EXPECT_TRUE(out.ok()) << out.status();
+    return *out;
+  };
+  PpoOptions o;
+  o.epochs = 2;
+  o.minibatch_size = 6;
+  o.learning_rate = 1e-2;
+  PpoTrainer trainer(policy.get(), o);
+  const auto initial = scored();
+  const double p_before = initial.log_probs[0][1].exp().item<double>();
+  for (int update = 0; update < 6; ++update) {
+    const auto now = scored();
+    std::vector<rl::Episode> episodes;
+    for (int rep = 0; rep < 2; ++rep) {
+      for (int c = 0; c < static_cast<int>(d.candidates.size()); ++c) {
+        rl::Episode e;
+        rl::StepRecord s;
+        s.goal = d.goal;
+        s.description = d.description;
+        s.candidates = d.candidates;
+        s.chosen = c;
+        s.behaviour_logp = now.log_probs[0][c].item<float>();
+        s.value = now.values[0].item<float>();
+        s.done = true;
+        s.reward = c == 1 ? 1.0f : 0.0f;
+        e.won = c == 1;
+        e.steps.push_back(s);
+        episodes.push_back(std::move(e));
+      }
+    }
+    ASSERT_TRUE(trainer.Update(episodes, /*shuffle_seed=*/update).ok());
+  }
+  const auto final_out = scored();
+  const double p_after = final_out.log_probs[0][1].exp().item<double>();
+  EXPECT_GT(p_after, p_before + 0.1) << "pi(rewarded) " << p_before << " -> " << p_after;
+  // Mean reward is 1/3; the critic starts at its (perturbed) guess and must move towards it.
+  EXPECT_LT(std::abs(final_out.values[0].item<double>() - 1.0 / 3),
+            std::abs(initial.values[0].item<double>() - 1.0 / 3));
+}
+
 int FreePort() {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in addr{};
