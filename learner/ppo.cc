@@ -50,6 +50,28 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
   for (size_t i = 0; i < order.size(); ++i) order[i] = i;
   PpoStats stats;
   const size_t mb = std::max(1, options_.minibatch_size);
+  // The chosen actions' log-probs under the policy as it is now, before any step: the reference
+  // of the KL early stop. Each rank scores its share; the sum gives every rank all of them.
+  torch::Tensor start_logp;
+  if (options_.target_kl > 0) {
+    torch::NoGradGuard ng;
+    start_logp = torch::zeros({static_cast<int64_t>(samples.size())});
+    auto acc = start_logp.accessor<float, 1>();
+    for (size_t start = 0; start < samples.size(); start += mb * world_size_) {
+      std::vector<agent::Decision> decisions;
+      std::vector<size_t> index;
+      for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
+        const rl::StepRecord& s = *samples[k].step;
+        decisions.push_back({s.goal, s.description, s.past_actions, s.candidates});
+        index.push_back(k);
+      }
+      if (decisions.empty()) continue;
+      VIPER_ASSIGN_OR_RETURN(auto out, policy_->Score(decisions));
+      auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32);
+      for (size_t j = 0; j < index.size(); ++j) acc[index[j]] = lp[j][samples[index[j]].step->chosen].item<float>();
+    }
+    if (all_reduce_) all_reduce_(start_logp);
+  }
   for (int epoch = 0; epoch < options_.epochs && !stats.stopped_early; ++epoch) {
     rng.Shuffle(order);
     for (size_t start = 0; start < order.size(); start += mb) {
@@ -57,13 +79,14 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       const double global_count = static_cast<double>(end - start);
       std::vector<agent::Decision> decisions;
       std::vector<int64_t> chosen;
-      std::vector<float> old_logp, adv, ret;
+      std::vector<float> old_logp, ref_logp, adv, ret;
       for (size_t k = start; k < end; ++k) {
         if (static_cast<int>((k - start) % world_size_) != rank_) continue;
         const PpoSample& s = samples[order[k]];
         decisions.push_back({s.step->goal, s.step->description, s.step->past_actions, s.step->candidates});
         chosen.push_back(s.step->chosen);
         old_logp.push_back(s.step->behaviour_logp);
+        ref_logp.push_back(start_logp.defined() ? start_logp[order[k]].item<float>() : s.step->behaviour_logp);
         adv.push_back(s.advantage);
         ret.push_back(s.ret);
       }
@@ -87,7 +110,8 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
         auto loss = loss_policy + options_.value_coef * loss_value - options_.entropy_coef * entropy;
         loss.backward();
         torch::NoGradGuard ng;
-        kl = ((ratio - 1) - torch::log(ratio)).sum().item<double>() / global_count;
+        auto moved = torch::exp(logp.detach() - torch::tensor(ref_logp));
+        kl = ((moved - 1) - torch::log(moved)).sum().item<double>() / global_count;
         clipped = (ratio - 1).abs().gt(options_.clip).to(torch::kFloat32).sum().item<double>() / global_count;
       }
       {

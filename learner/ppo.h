@@ -28,9 +28,13 @@ struct PpoOptions {
   double lambda = 0.99;
   double learning_rate = 1e-4;
   bool normalise_advantages = true;
-  // > 0: stop this update's remaining minibatches once a minibatch's approx-KL to the behaviour
-  // policy exceeds 1.5 x target_kl (that minibatch is not applied), as Stable-Baselines3 does.
-  // With few episodes per update a noisy batch otherwise drags a good BC policy far away.
+  // > 0: stop this update's remaining minibatches once a minibatch's approx-KL to the policy as
+  // it was when the update began exceeds 1.5 x target_kl (that minibatch is not applied), as
+  // Stable-Baselines3 does. The reference is the update's starting policy, not the behaviour
+  // policy: with max_policy_lag 1 half the batch comes from the previous version, whose KL to
+  // the behaviour is the last update's step, and would stop this one before it starts. Costs one
+  // extra no-grad scoring pass over the batch. With few episodes per update a noisy batch
+  // otherwise drags a good BC policy far away.
   double target_kl = 0;
 };
 
@@ -44,6 +48,7 @@ struct PpoSample {
 std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda);
 
 struct PpoStats {
+  // approx_kl: to the update's starting policy when target_kl > 0, else to the behaviour policy.
   double policy_loss = 0, value_loss = 0, entropy = 0, approx_kl = 0, clip_fraction = 0, grad_norm = 0;
   int64_t samples = 0;
   int minibatches = 0;        // minibatches applied

@@ -126,6 +126,29 @@ TEST_F(PpoTest, TargetKlStopsTheUpdateOnceThePolicyHasMovedTooFar) {
   EXPECT_EQ(loose.minibatches, 24);
 }
 
+// Episodes of the previous version (max_policy_lag 1) carry behaviour log-probs far from the
+// current policy; the KL stop measures how far *this* update moved, so it must not fire on them
+// before a single step.
+TEST_F(PpoTest, LaggedBehaviourDoesNotStopTheUpdateBeforeItStarts) {
+  auto policy = LoadTiny();
+  Perturb(*policy, 1);
+  auto episodes = SyntheticEpisodes(4, 5);
+  for (auto& e : episodes) {
+    for (auto& s : e.steps) s.behaviour_logp -= 1.0f;  // KL to behaviour ~0.7, far above the bound
+  }
+  PpoOptions o;
+  o.epochs = 2;
+  o.minibatch_size = 5;  // 20 samples: 8 minibatches
+  o.learning_rate = 1e-5;
+  o.target_kl = 0.01;
+  PpoTrainer trainer(policy.get(), o);
+  auto stats = trainer.Update(episodes, /*shuffle_seed=*/3);
+  ASSERT_TRUE(stats.ok()) << stats.status();
+  EXPECT_FALSE(stats->stopped_early);
+  EXPECT_EQ(stats->minibatches, 8);
+  EXPECT_LT(stats->approx_kl, 1e-3);  // reported against the update's starting policy
+}
+
 // A one-step bandit on one decision: only candidate 1 is rewarded. Every candidate is tried
 // equally often with the current policy's log-probabilities as behaviour; a few updates must
 // move probability onto the rewarded action (and the critic towards the mean reward).
