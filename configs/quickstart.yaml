@@ -20,14 +20,14 @@ learner:
   port: 50070
   ranks: 1
   updates: 10
-  steps_per_update: 240
+  steps_per_update: 400   # the paper's; ~20 episodes per update here
   max_policy_lag: 1
   checkpoint_every: 2
   keep_checkpoints: 3
   metrics_port: 9470
 ppo:
-  epochs: 4
-  minibatch_size: 120
+  epochs: 2             # the learner's update is most of the CPU; 2 epochs leave more for acting
+  minibatch_size: 100
   clip: 0.2
   entropy_coef: 0.01
   value_coef: 0.5
