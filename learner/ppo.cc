@@ -67,8 +67,9 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       }
       if (decisions.empty()) continue;
       VIPER_ASSIGN_OR_RETURN(auto out, policy_->Score(decisions));
-      auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32);
-      for (size_t j = 0; j < index.size(); ++j) acc[index[j]] = lp[j][samples[index[j]].step->chosen].item<float>();
+      auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32).contiguous();
+      auto lp_acc = lp.accessor<float, 2>();
+      for (size_t j = 0; j < index.size(); ++j) acc[index[j]] = lp_acc[j][samples[index[j]].step->chosen];
     }
     if (all_reduce_) all_reduce_(start_logp);
   }
@@ -86,7 +87,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
         decisions.push_back({s.step->goal, s.step->description, s.step->past_actions, s.step->candidates});
         chosen.push_back(s.step->chosen);
         old_logp.push_back(s.step->behaviour_logp);
-        ref_logp.push_back(start_logp.defined() ? start_logp[order[k]].item<float>() : s.step->behaviour_logp);
+        ref_logp.push_back(start_logp.defined() ? start_logp.data_ptr<float>()[order[k]] : s.step->behaviour_logp);
         adv.push_back(s.advantage);
         ret.push_back(s.ret);
       }
