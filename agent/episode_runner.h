@@ -18,6 +18,9 @@
 
 namespace viper::agent {
 
+// The decision a recorded step was scored on (what BC and PPO re-score).
+inline Decision DecisionOf(const rl::StepRecord& s) { return {s.goal, s.description, s.past_actions, s.candidates}; }
+
 struct Choice {
   int index = 0;
   float logp = 0;   // log pi(chosen)

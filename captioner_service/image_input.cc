@@ -91,6 +91,52 @@ absl::StatusOr<ImageHeader> ReadImageHeader(absl::string_view bytes, absl::strin
                    " bytes); send PNG, JPEG or raw RGB"));
 }
 
+absl::StatusOr<Image> DecodeEncodedImage(absl::string_view bytes, const ImageLimits& limits,
+                                         absl::string_view field) {
+  absl::StatusOr<ImageHeader> header = ReadImageHeader(bytes, field);
+  if (!header.ok()) return header.status();
+  if (absl::Status s = CheckDimensions(header->width, header->height, limits,
+                                       absl::StrCat(field, " (", header->format, ")"));
+      !s.ok()) {
+    return s;
+  }
+  cv::Mat decoded;
+  try {
+    // imdecode only reads the buffer; the const_cast is for cv::Mat's constructor.
+    const cv::Mat buffer(1, static_cast<int>(bytes.size()), CV_8UC1,
+                         const_cast<char*>(bytes.data()));
+    decoded = cv::imdecode(buffer, cv::IMREAD_COLOR);
+  } catch (const std::exception& e) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, " (", header->format, ") cannot be decoded: ", e.what()));
+  }
+  if (decoded.empty() || decoded.type() != CV_8UC3) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, " (", header->format, ", ", header->width, "x", header->height,
+                     ") cannot be decoded (truncated or corrupt data)"));
+  }
+  // EXIF orientation may swap the sides, so check what came out too.
+  if (absl::Status s = CheckDimensions(decoded.cols, decoded.rows, limits, field);
+      !s.ok()) {
+    return s;
+  }
+  Image out;
+  out.width = decoded.cols;
+  out.height = decoded.rows;
+  out.rgb.resize(static_cast<size_t>(out.width) * out.height * 3);
+  char* dst = out.rgb.data();
+  for (int y = 0; y < decoded.rows; ++y) {
+    const unsigned char* src = decoded.ptr<unsigned char>(y);
+    for (int x = 0; x < decoded.cols; ++x, src += 3, dst += 3) {
+      // OpenCV decodes to BGR.
+      dst[0] = static_cast<char>(src[2]);
+      dst[1] = static_cast<char>(src[1]);
+      dst[2] = static_cast<char>(src[0]);
+    }
+  }
+  return out;
+}
+
 absl::StatusOr<Image> DecodeImage(const v1::Image& image, const ImageLimits& limits,
                                   absl::string_view field) {
   switch (image.data_case()) {
@@ -108,52 +154,8 @@ absl::StatusOr<Image> DecodeImage(const v1::Image& image, const ImageLimits& lim
       }
       return Image{raw.width(), raw.height(), raw.rgb()};
     }
-    case v1::Image::kEncoded: {
-      const std::string enc_field = absl::StrCat(field, ".encoded");
-      const std::string& bytes = image.encoded();
-      absl::StatusOr<ImageHeader> header = ReadImageHeader(bytes, enc_field);
-      if (!header.ok()) return header.status();
-      if (absl::Status s = CheckDimensions(header->width, header->height, limits,
-                                           absl::StrCat(enc_field, " (", header->format, ")"));
-          !s.ok()) {
-        return s;
-      }
-      cv::Mat decoded;
-      try {
-        // imdecode only reads the buffer; the const_cast is for cv::Mat's constructor.
-        const cv::Mat buffer(1, static_cast<int>(bytes.size()), CV_8UC1,
-                             const_cast<char*>(bytes.data()));
-        decoded = cv::imdecode(buffer, cv::IMREAD_COLOR);
-      } catch (const std::exception& e) {
-        return absl::InvalidArgumentError(
-            absl::StrCat(enc_field, " (", header->format, ") cannot be decoded: ", e.what()));
-      }
-      if (decoded.empty() || decoded.type() != CV_8UC3) {
-        return absl::InvalidArgumentError(
-            absl::StrCat(enc_field, " (", header->format, ", ", header->width, "x", header->height,
-                         ") cannot be decoded (truncated or corrupt data)"));
-      }
-      // EXIF orientation may swap the sides, so check what came out too.
-      if (absl::Status s = CheckDimensions(decoded.cols, decoded.rows, limits, enc_field);
-          !s.ok()) {
-        return s;
-      }
-      Image out;
-      out.width = decoded.cols;
-      out.height = decoded.rows;
-      out.rgb.resize(static_cast<size_t>(out.width) * out.height * 3);
-      char* dst = out.rgb.data();
-      for (int y = 0; y < decoded.rows; ++y) {
-        const unsigned char* src = decoded.ptr<unsigned char>(y);
-        for (int x = 0; x < decoded.cols; ++x, src += 3, dst += 3) {
-          // OpenCV decodes to BGR.
-          dst[0] = static_cast<char>(src[2]);
-          dst[1] = static_cast<char>(src[1]);
-          dst[2] = static_cast<char>(src[0]);
-        }
-      }
-      return out;
-    }
+    case v1::Image::kEncoded:
+      return DecodeEncodedImage(image.encoded(), limits, absl::StrCat(field, ".encoded"));
     case v1::Image::DATA_NOT_SET:
       break;
   }

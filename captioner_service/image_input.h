@@ -27,6 +27,11 @@ struct ImageHeader {
 // anything else (`field` names the input in messages).
 absl::StatusOr<ImageHeader> ReadImageHeader(absl::string_view bytes, absl::string_view field);
 
+// Decodes PNG/JPEG bytes after checking the header's dimensions; INVALID_ARGUMENT naming
+// `field` when the bytes are not an image within `limits`.
+absl::StatusOr<Image> DecodeEncodedImage(absl::string_view bytes, const ImageLimits& limits,
+                                         absl::string_view field);
+
 // Validates and decodes `image`; every error is INVALID_ARGUMENT naming `field`
 // (e.g. "images[3].raw.rgb").
 absl::StatusOr<Image> DecodeImage(const v1::Image& image, const ImageLimits& limits,

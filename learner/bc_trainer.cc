@@ -6,6 +6,7 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_format.h"
+#include "agent/episode_runner.h"
 #include "agent/evaluation.h"
 #include "common/file_io.h"
 #include "common/random.h"
@@ -37,10 +38,6 @@ torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model, const models
 
 namespace {
 
-agent::Decision ToDecision(const rl::StepRecord& s) {
-  return {s.goal, s.description, s.past_actions, s.candidates};
-}
-
 struct BatchLoss {
   torch::Tensor nll;     // [B] -log pi(chosen)
   torch::Tensor hit;     // [B] argmax == chosen
@@ -52,7 +49,7 @@ absl::StatusOr<BatchLoss> ChosenNll(const agent::Policy& policy,
   std::vector<agent::Decision> decisions;
   std::vector<int64_t> chosen;
   for (const auto* s : batch) {
-    decisions.push_back(ToDecision(*s));
+    decisions.push_back(agent::DecisionOf(*s));
     chosen.push_back(s->chosen);
   }
   VIPER_ASSIGN_OR_RETURN(auto out, policy.Score(decisions));
@@ -117,7 +114,7 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
     if (o.minutes > 0 && minutes() > o.minutes) break;
     rng.Shuffle(order);
     policy->SetTraining(true);
-    double loss_sum = 0, hit_sum = 0, lm_sum = 0;
+    double loss_sum = 0, lm_sum = 0;
     std::map<std::string, std::pair<int, int>> by_verb;  // verb -> (hits, decisions)
     for (size_t i = 0; i < order.size(); i += o.batch_size) {
       std::vector<const rl::StepRecord*> batch;
@@ -134,7 +131,6 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
       torch::nn::utils::clip_grad_norm_(params, 1.0);
       opt.step();
       loss_sum += r.nll.sum().item<double>();
-      hit_sum += r.hit.sum().item<double>();
       const torch::Tensor hits = r.hit.to(torch::kCPU).contiguous();
       const bool* hit = hits.data_ptr<bool>();
       for (size_t k = 0; k < batch.size(); ++k) {
@@ -144,7 +140,9 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
       }
     }
     policy->SetTraining(false);
-    const double loss = loss_sum / order.size(), acc = hit_sum / order.size();
+    int hit_total = 0;
+    for (const auto& [verb, tally] : by_verb) hit_total += tally.first;
+    const double loss = loss_sum / order.size(), acc = static_cast<double>(hit_total) / order.size();
     nlohmann::json verb_json = nlohmann::json::object();
     std::string verb_line;
     for (const auto& [verb, tally] : by_verb) {

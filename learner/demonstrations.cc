@@ -2,12 +2,11 @@
 
 #include <algorithm>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "agent/prompt.h"
+#include "captioner_service/image_input.h"
 #include "common/file_io.h"
 #include "common/hash.h"
 #include "common/status_macros.h"
@@ -46,18 +45,6 @@ absl::StatusOr<nlohmann::json> ReadJson(const std::string& path) {
   return j;
 }
 
-// `bytes`: the file's contents (read once, also hashed for the caption cache); `path` names it.
-absl::StatusOr<captioner::Image> DecodePng(const std::string& bytes, const std::string& path) {
-  cv::Mat raw(1, static_cast<int>(bytes.size()), CV_8UC1, const_cast<char*>(bytes.data()));
-  cv::Mat bgr = cv::imdecode(raw, cv::IMREAD_COLOR);
-  if (bgr.empty()) return absl::InvalidArgumentError(absl::StrCat(path, ": cannot decode image"));
-  cv::Mat rgb;
-  cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
-  return captioner::Image{
-      rgb.cols, rgb.rows,
-      std::string(reinterpret_cast<const char*>(rgb.data), rgb.total() * rgb.elemSize())};
-}
-
 // Captions of every frame key ("train_0003/frame_001.png"), from captions.json when it was made by
 // the same model for the same frame bytes (a rewritten demonstrations folder reuses the keys),
 // else computed and stored.
@@ -67,32 +54,41 @@ absl::Status FillCaptions(const DemonstrationOptions& o, const std::vector<std::
     return absl::InvalidArgumentError("perception caption needs a captioner");
   const std::string path = (fs::path(o.demos_dir) / "captions.json").string();
   const std::string model_id = o.captioner->model_id();
-  std::map<std::string, std::string> frame_bytes, frame_hash;
-  for (const auto& k : keys) {
-    VIPER_ASSIGN_OR_RETURN(frame_bytes[k], ReadTextFile((fs::path(o.demos_dir) / k).string()));
-    frame_hash[k] = Sha256Hex(frame_bytes[k]);
-  }
+  // Cached captions of this model, with the hash of the frame each was made from.
+  std::map<std::string, std::pair<std::string, std::string>> cached;  // key -> (frame hash, caption)
   if (fs::exists(path)) {
     VIPER_ASSIGN_OR_RETURN(nlohmann::json j, ReadJson(path));
     if (j.value("model_id", "") == model_id && j.contains("captions") && j["captions"].is_object() &&
         j.contains("frames") && j["frames"].is_object()) {
       const nlohmann::json& frames = j["frames"];
       for (auto it = j["captions"].begin(); it != j["captions"].end(); ++it) {
-        auto h = frame_hash.find(it.key());
-        const bool same_frame = h != frame_hash.end() && frames.contains(it.key()) &&
-                                frames[it.key()].is_string() && frames[it.key()].get<std::string>() == h->second;
-        if (same_frame && it.value().is_string()) (*captions)[it.key()] = it.value().get<std::string>();
+        if (it.value().is_string() && frames.contains(it.key()) && frames[it.key()].is_string()) {
+          cached[it.key()] = {frames[it.key()].get<std::string>(), it.value().get<std::string>()};
+        }
       }
     }
   }
+  // Every frame is read and hashed; only those without a caption for the same bytes keep their
+  // bytes, to be decoded and captioned.
+  std::map<std::string, std::string> frame_hash, missing_bytes;
   std::vector<std::string> missing;
-  for (const auto& k : keys)
-    if (!captions->count(k)) missing.push_back(k);
+  for (const auto& k : keys) {
+    VIPER_ASSIGN_OR_RETURN(std::string bytes, ReadTextFile((fs::path(o.demos_dir) / k).string()));
+    const std::string& hash = frame_hash[k] = Sha256Hex(bytes);
+    auto c = cached.find(k);
+    if (c != cached.end() && c->second.first == hash) {
+      (*captions)[k] = c->second.second;
+    } else {
+      missing.push_back(k);
+      missing_bytes[k] = std::move(bytes);
+    }
+  }
   for (size_t i = 0; i < missing.size(); i += o.caption_batch) {
     std::vector<captioner::Image> images;
     const size_t end = std::min(missing.size(), i + o.caption_batch);
     for (size_t k = i; k < end; ++k) {
-      VIPER_ASSIGN_OR_RETURN(auto img, DecodePng(frame_bytes[missing[k]], (fs::path(o.demos_dir) / missing[k]).string()));
+      VIPER_ASSIGN_OR_RETURN(auto img, captioner::DecodeEncodedImage(missing_bytes[missing[k]], captioner::ImageLimits{},
+                                                                     (fs::path(o.demos_dir) / missing[k]).string()));
       images.push_back(std::move(img));
     }
     std::vector<const captioner::Image*> ptrs;

@@ -2,6 +2,7 @@
 
 #include <cmath>
 
+#include "agent/episode_runner.h"
 #include "common/random.h"
 #include "common/status_macros.h"
 
@@ -61,8 +62,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       std::vector<agent::Decision> decisions;
       std::vector<size_t> index;
       for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
-        const rl::StepRecord& s = *samples[k].step;
-        decisions.push_back({s.goal, s.description, s.past_actions, s.candidates});
+        decisions.push_back(agent::DecisionOf(*samples[k].step));
         index.push_back(k);
       }
       if (decisions.empty()) continue;
@@ -84,7 +84,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       for (size_t k = start; k < end; ++k) {
         if (static_cast<int>((k - start) % world_size_) != rank_) continue;
         const PpoSample& s = samples[order[k]];
-        decisions.push_back({s.step->goal, s.step->description, s.step->past_actions, s.step->candidates});
+        decisions.push_back(agent::DecisionOf(*s.step));
         chosen.push_back(s.step->chosen);
         old_logp.push_back(s.step->behaviour_logp);
         ref_logp.push_back(start_logp.defined() ? start_logp.data_ptr<float>()[order[k]] : s.step->behaviour_logp);

@@ -9,6 +9,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <torch/torch.h>
 
+#include "agent/episode_runner.h"
 #include "captioner_service/fake_captioner.h"
 #include "learner/bc_trainer.h"
 #include "nlohmann/json.hpp"
@@ -60,10 +61,17 @@ std::string MakeDemos() {
   return dir;
 }
 
-TEST(DemonstrationsTest, TextOracleDropsLookAndKeepsHistory) {
+// Options that load a fresh MakeDemos() folder.
+DemonstrationOptions FreshDemos(Perception perception, bool drop_look_inventory = true) {
   DemonstrationOptions o;
   o.demos_dir = MakeDemos();
-  o.perception = Perception::kTextOracle;
+  o.perception = perception;
+  o.drop_look_inventory = drop_look_inventory;
+  return o;
+}
+
+TEST(DemonstrationsTest, TextOracleDropsLookAndKeepsHistory) {
+  DemonstrationOptions o = FreshDemos(Perception::kTextOracle);
   auto d = LoadDemonstrations(o);
   ASSERT_TRUE(d.ok()) << d.status();
   EXPECT_EQ(d->episodes, 1);
@@ -89,10 +97,7 @@ TEST(DemonstrationsTest, TextOracleDropsLookAndKeepsHistory) {
 }
 
 TEST(DemonstrationsTest, GroundTruthAndKeepingLook) {
-  DemonstrationOptions o;
-  o.demos_dir = MakeDemos();
-  o.perception = Perception::kGroundTruth;
-  o.drop_look_inventory = false;
+  DemonstrationOptions o = FreshDemos(Perception::kGroundTruth, /*drop_look_inventory=*/false);
   auto d = LoadDemonstrations(o);
   ASSERT_TRUE(d.ok()) << d.status();
   ASSERT_EQ(d->steps.size(), 3u);
@@ -136,11 +141,7 @@ class TinyPolicyOnDemosTest : public ::testing::Test {
  protected:
   void SetUp() override {
     torch::set_num_threads(1);
-    DemonstrationOptions o;
-    o.demos_dir = MakeDemos();
-    o.perception = Perception::kTextOracle;
-    o.drop_look_inventory = false;
-    auto loaded = LoadDemonstrations(o);
+    auto loaded = LoadDemonstrations(FreshDemos(Perception::kTextOracle, /*drop_look_inventory=*/false));
     ASSERT_TRUE(loaded.ok()) << loaded.status();
     demos_ = std::move(*loaded);
     d = &demos_;
@@ -170,7 +171,7 @@ TEST_F(TinyPolicyOnDemosTest, EvaluateNllOnATinyPolicyIsFiniteAndBatchIndependen
   double want = 0;
   for (const auto& s : d->steps) {
     torch::NoGradGuard ng;
-    auto out = policy->Score({{s.goal, s.description, s.past_actions, s.candidates}});
+    auto out = policy->Score({agent::DecisionOf(s)});
     ASSERT_TRUE(out.ok());
     want -= out->log_probs[0][s.chosen].item<double>();
   }
@@ -183,7 +184,7 @@ TEST_F(TinyPolicyOnDemosTest, LanguageModelNllEqualsEachPromptPlusActionRunAsOne
   std::vector<agent::Decision> decisions;
   std::vector<int64_t> chosen;
   for (const auto& s : d->steps) {
-    decisions.push_back({s.goal, s.description, s.past_actions, s.candidates});
+    decisions.push_back(agent::DecisionOf(s));
     chosen.push_back(s.chosen);
   }
   auto out = policy->Score(decisions);
