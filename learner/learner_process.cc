@@ -169,7 +169,7 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
   std::ofstream csv(run_dir / "metrics.csv", std::ios::app);
   if (fs::file_size(run_dir / "metrics.csv") == 0) {
     csv << "unix_time,update,version,env_steps,episodes,success,policy_loss,value_loss,entropy,approx_kl,"
-           "clip_fraction,grad_norm,update_seconds,steps_per_second,stale_total,lost_total\n";
+           "clip_fraction,grad_norm,update_seconds,steps_per_second,stale_total,lost_total,explained_variance\n";
   }
   auto checkpoint = [&](uint64_t wal_offset) -> absl::Status {
     ledger.flush();
@@ -250,22 +250,24 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
     metrics.update_seconds->Get()->Observe(update_s);
     for (const auto& [k, v] : std::vector<std::pair<std::string, double>>{
              {"policy_loss", stats.policy_loss}, {"value_loss", stats.value_loss}, {"entropy", stats.entropy},
-             {"approx_kl", stats.approx_kl}, {"clip_fraction", stats.clip_fraction}, {"grad_norm", stats.grad_norm}}) {
+             {"approx_kl", stats.approx_kl}, {"clip_fraction", stats.clip_fraction}, {"grad_norm", stats.grad_norm},
+             {"explained_variance", stats.explained_variance}, {"value_fit_loss", stats.value_fit_loss},
+             {"reference_kl", stats.reference_kl}}) {
       metrics.ppo->WithLabels({k})->Set(v);
     }
     const double success = batch.empty() ? 0 : static_cast<double>(wins) / batch.size();
-    csv << absl::StrFormat("%.3f,%d,%d,%d,%d,%.4f,%.5f,%.5f,%.4f,%.5f,%.4f,%.4f,%.3f,%.2f,%d,%d\n",
+    csv << absl::StrFormat("%.3f,%d,%d,%d,%d,%.4f,%.5f,%.5f,%.4f,%.5f,%.4f,%.4f,%.3f,%.2f,%d,%d,%.4f\n",
                            std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(),
                            state.updates, state.policy_version, steps, batch.size(), success, stats.policy_loss,
                            stats.value_loss, stats.entropy, stats.approx_kl, stats.clip_fraction, stats.grad_norm,
                            update_s, steps / std::max(1e-9, cycle_s), counter("episodes_stale"),
-                           counter("episodes_lost_version"));
+                           counter("episodes_lost_version"), stats.explained_variance);
     csv.flush();
     say(absl::StrFormat("update %d/%d  v%d  %.1f steps/s  episodes %d  success %.2f  | pi %.4f  v %.4f  ent %.3f  "
-                        "kl %.4f  clip %.3f  mb %d%s  | stale %d  %.1f s",
+                        "kl %.4f  clip %.3f  ev %.2f  rkl %.4f  mb %d%s  | stale %d  %.1f s",
                         state.updates, c.updates, state.policy_version, steps / std::max(1e-9, cycle_s), batch.size(),
                         success, stats.policy_loss, stats.value_loss, stats.entropy, stats.approx_kl,
-                        stats.clip_fraction, stats.minibatches, stats.stopped_early ? " (kl stop)" : "",
+                        stats.clip_fraction, stats.explained_variance, stats.reference_kl, stats.minibatches, stats.stopped_early ? " (kl stop)" : "",
                         counter("episodes_stale"), update_s));
     if (state.updates % c.checkpoint_every == 0) {
       VIPER_RETURN_IF_ERROR(checkpoint(intake->consumed_offset()));

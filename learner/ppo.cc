@@ -26,16 +26,120 @@ std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes,
   return out;
 }
 
+double ExplainedVariance(const std::vector<PpoSample>& samples) {
+  if (samples.size() < 2) return 0;
+  double mean_ret = 0, mean_err = 0;
+  for (const auto& s : samples) {
+    mean_ret += s.ret;
+    mean_err += s.ret - s.step->value;
+  }
+  mean_ret /= samples.size();
+  mean_err /= samples.size();
+  double var_ret = 0, var_err = 0;
+  for (const auto& s : samples) {
+    var_ret += (s.ret - mean_ret) * (s.ret - mean_ret);
+    const double e = s.ret - s.step->value - mean_err;
+    var_err += e * e;
+  }
+  return var_ret > 0 ? 1 - var_err / var_ret : 0;
+}
+
+absl::StatusOr<double> PpoTrainer::FitValueHead(const torch::Tensor& features, const std::vector<PpoSample>& samples,
+                                                uint64_t shuffle_seed) {
+  // Every rank runs the same fit on the same all-reduced features, so they stay identical
+  // without exchanging gradients.
+  models::ValueHead head = policy_->value_head();
+  if (!head) return absl::FailedPreconditionError("PPO critic pre-fit: the policy has no value head");
+  std::vector<float> returns;
+  for (const auto& s : samples) returns.push_back(s.ret);
+  auto param = head->parameters();
+  auto dtype = param.front().dtype();
+  auto device = param.front().device();
+  auto x = features.to(device, dtype);
+  auto y = torch::tensor(returns).to(device, torch::kFloat32);
+  torch::optim::Adam fit(param, torch::optim::AdamOptions(options_.value_fit_learning_rate));
+  Rng rng(shuffle_seed ^ 0x9e3779b97f4a7c15ull);
+  std::vector<int64_t> order(samples.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int64_t>(i);
+  const size_t mb = std::max(1, options_.minibatch_size);
+  double epoch_loss = 0;
+  for (int epoch = 0; epoch < options_.value_fit_epochs; ++epoch) {
+    rng.Shuffle(order);
+    epoch_loss = 0;
+    for (size_t start = 0; start < order.size(); start += mb) {
+      const size_t end = std::min(order.size(), start + mb);
+      auto idx = torch::tensor(std::vector<int64_t>(order.begin() + start, order.begin() + end), torch::kInt64)
+                     .to(device);
+      fit.zero_grad();
+      auto pred = head->forward(x.index_select(0, idx)).to(torch::kFloat32);
+      auto loss = 0.5 * (pred - y.index_select(0, idx)).pow(2).mean();
+      loss.backward();
+      torch::nn::utils::clip_grad_norm_(param, options_.max_grad_norm);
+      fit.step();
+      epoch_loss += loss.item<double>() * (end - start);
+    }
+    epoch_loss /= order.size();
+  }
+  // The pre-fit's gradients must not leak into the first PPO minibatch.
+  for (auto& p : param) if (p.grad().defined()) p.mutable_grad().zero_();
+  return epoch_loss;
+}
+
 PpoTrainer::PpoTrainer(agent::Policy* policy, PpoOptions options, int rank, int world_size,
                        std::function<void(torch::Tensor&)> all_reduce)
     : policy_(policy), options_(options), rank_(rank), world_size_(world_size), all_reduce_(std::move(all_reduce)) {
   for (auto& p : policy_->Parameters(/*include_base=*/false)) if (p.requires_grad()) params_.push_back(p);
   optimizer_ = std::make_unique<torch::optim::Adam>(params_, torch::optim::AdamOptions(options_.learning_rate));
+  if (options_.reference_kl_coef > 0) {
+    for (const auto& [name, t] : policy_->model().LoraTensors()) reference_lora_.push_back(t.detach().clone());
+  }
+}
+
+absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<PpoSample>& samples, size_t mb) {
+  torch::NoGradGuard ng;
+  auto live = policy_->model().LoraTensors();
+  if (live.size() != reference_lora_.size()) {
+    return absl::FailedPreconditionError("PPO reference KL: the policy's LoRA tensors changed since the trainer was built");
+  }
+  std::vector<torch::Tensor> saved;
+  for (size_t i = 0; i < live.size(); ++i) {
+    saved.push_back(live[i].second.detach().clone());
+    live[i].second.copy_(reference_lora_[i]);
+  }
+  size_t k_max = 0;
+  for (const auto& s : samples) k_max = std::max(k_max, s.step->candidates.size());
+  auto ref = torch::zeros({static_cast<int64_t>(samples.size()), static_cast<int64_t>(k_max)});
+  absl::Status status;
+  for (size_t start = 0; start < samples.size() && status.ok(); start += mb * world_size_) {
+    std::vector<agent::Decision> decisions;
+    std::vector<int64_t> index;
+    for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
+      decisions.push_back(agent::DecisionOf(*samples[k].step));
+      index.push_back(static_cast<int64_t>(k));
+    }
+    if (decisions.empty()) continue;
+    auto out = policy_->Score(decisions);
+    if (!out.ok()) {
+      status = out.status();
+      break;
+    }
+    auto lp = torch::where(out->candidate_mask, out->log_probs, torch::zeros_like(out->log_probs))
+                  .to(torch::kCPU, torch::kFloat32);
+    ref.index_copy_(0, torch::tensor(index, torch::kInt64), torch::nn::functional::pad(
+        lp, torch::nn::functional::PadFuncOptions({0, static_cast<int64_t>(k_max) - lp.size(1)})));
+  }
+  // Put the live weights back before anything else can fail or score.
+  for (size_t i = 0; i < live.size(); ++i) live[i].second.copy_(saved[i]);
+  VIPER_RETURN_IF_ERROR(status);
+  if (all_reduce_) all_reduce_(ref);
+  return ref;
 }
 
 absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& episodes, uint64_t shuffle_seed) {
   std::vector<PpoSample> samples = BuildPpoSamples(episodes, options_.gamma, options_.lambda);
   if (samples.empty()) return absl::InvalidArgumentError("PPO update without samples");
+  PpoStats stats;
+  stats.explained_variance = ExplainedVariance(samples);
   if (options_.normalise_advantages && samples.size() > 1) {
     double mean = 0, sq = 0;
     for (const auto& s : samples) mean += s.advantage;
@@ -49,29 +153,47 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
   Rng rng(shuffle_seed);
   std::vector<size_t> order(samples.size());
   for (size_t i = 0; i < order.size(); ++i) order[i] = i;
-  PpoStats stats;
   const size_t mb = std::max(1, options_.minibatch_size);
-  // The chosen actions' log-probs under the policy as it is now, before any step: the reference
-  // of the KL early stop. Each rank scores its share; the sum gives every rank all of them.
-  torch::Tensor start_logp;
-  if (options_.target_kl > 0) {
+  // One no-grad pass with the policy as it is now, before any step: the chosen actions' log-probs
+  // are the reference of the KL early stop, the prompt features the critic pre-fit's input. Each
+  // rank scores its share; the sum gives every rank all of them.
+  torch::Tensor start_logp, features;
+  if (options_.target_kl > 0 || options_.value_fit_epochs > 0) {
     torch::NoGradGuard ng;
-    start_logp = torch::zeros({static_cast<int64_t>(samples.size())});
+    const int64_t n = static_cast<int64_t>(samples.size());
+    start_logp = torch::zeros({n});
     auto acc = start_logp.accessor<float, 1>();
     for (size_t start = 0; start < samples.size(); start += mb * world_size_) {
       std::vector<agent::Decision> decisions;
-      std::vector<size_t> index;
+      std::vector<int64_t> index;
       for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
         decisions.push_back(agent::DecisionOf(*samples[k].step));
-        index.push_back(k);
+        index.push_back(static_cast<int64_t>(k));
       }
       if (decisions.empty()) continue;
       VIPER_ASSIGN_OR_RETURN(auto out, policy_->Score(decisions));
       auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32).contiguous();
       auto lp_acc = lp.accessor<float, 2>();
       for (size_t j = 0; j < index.size(); ++j) acc[index[j]] = lp_acc[j][samples[index[j]].step->chosen];
+      if (options_.value_fit_epochs > 0) {
+        auto h = out.prompt_hidden.to(torch::kCPU, torch::kFloat32);
+        if (!features.defined()) features = torch::zeros({n, h.size(1)});
+        features.index_copy_(0, torch::tensor(index, torch::kInt64), h);
+      }
     }
     if (all_reduce_) all_reduce_(start_logp);
+    if (options_.value_fit_epochs > 0) {
+      // A rank with no share this batch still needs the right width for the sum.
+      if (!features.defined()) features = torch::zeros({n, policy_->model().hidden_size()});
+      if (all_reduce_) all_reduce_(features);
+    }
+  }
+  if (options_.value_fit_epochs > 0) {
+    VIPER_ASSIGN_OR_RETURN(stats.value_fit_loss, FitValueHead(features, samples, shuffle_seed));
+  }
+  torch::Tensor reference_logp;
+  if (options_.reference_kl_coef > 0) {
+    VIPER_ASSIGN_OR_RETURN(reference_logp, ReferenceLogProbs(samples, mb));
   }
   for (int epoch = 0; epoch < options_.epochs && !stats.stopped_early; ++epoch) {
     rng.Shuffle(order);
@@ -81,6 +203,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       std::vector<agent::Decision> decisions;
       std::vector<int64_t> chosen;
       std::vector<float> old_logp, ref_logp, adv, ret;
+      std::vector<int64_t> rows;  // sample indices of this rank's share
       for (size_t k = start; k < end; ++k) {
         if (static_cast<int>((k - start) % world_size_) != rank_) continue;
         const PpoSample& s = samples[order[k]];
@@ -90,9 +213,11 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
         ref_logp.push_back(start_logp.defined() ? start_logp.data_ptr<float>()[order[k]] : s.step->behaviour_logp);
         adv.push_back(s.advantage);
         ret.push_back(s.ret);
+        rows.push_back(static_cast<int64_t>(order[k]));
       }
       optimizer_->zero_grad();
       torch::Tensor loss_policy = torch::zeros({}), loss_value = torch::zeros({}), entropy = torch::zeros({});
+      torch::Tensor reference_kl = torch::zeros({});
       double kl = 0, clipped = 0;
       if (!decisions.empty()) {
         VIPER_ASSIGN_OR_RETURN(auto out, policy_->Score(decisions));
@@ -109,6 +234,14 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
         auto plogp = torch::where(out.candidate_mask, safe_logp.exp() * safe_logp, torch::zeros_like(safe_logp));
         entropy = -plogp.sum() / global_count;
         auto loss = loss_policy + options_.value_coef * loss_value - options_.entropy_coef * entropy;
+        if (reference_logp.defined()) {
+          auto ref = reference_logp.index_select(0, torch::tensor(rows, torch::kInt64))
+                         .narrow(1, 0, safe_logp.size(1))
+                         .to(safe_logp.device(), safe_logp.dtype());
+          auto terms = torch::where(out.candidate_mask, safe_logp.exp() * (safe_logp - ref), torch::zeros_like(safe_logp));
+          reference_kl = terms.sum() / global_count;
+          loss = loss + options_.reference_kl_coef * reference_kl;
+        }
         loss.backward();
         torch::NoGradGuard ng;
         auto moved = torch::exp(logp.detach() - torch::tensor(ref_logp));
@@ -131,7 +264,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       // Each rank's terms cover its share (normalised by the whole minibatch): summed, they are
       // the minibatch's, so every rank (rank 0 logs them) reports the same stats as one rank.
       auto terms = torch::tensor({loss_policy.item<float>(), loss_value.item<float>(), entropy.item<float>(),
-                                  static_cast<float>(kl), static_cast<float>(clipped)});
+                                  static_cast<float>(kl), static_cast<float>(clipped), reference_kl.item<float>()});
       if (all_reduce_) all_reduce_(terms);
       // Every rank sees the same summed KL, so all stop at the same minibatch.
       if (options_.target_kl > 0 && terms[3].item<double>() > 1.5 * options_.target_kl) {
@@ -146,6 +279,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       stats.entropy += terms[2].item<double>();
       stats.approx_kl += terms[3].item<double>();
       stats.clip_fraction += terms[4].item<double>();
+      stats.reference_kl += terms[5].item<double>();
       ++stats.minibatches;
     }
   }
@@ -155,6 +289,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
   stats.entropy /= m;
   stats.approx_kl /= m;
   stats.clip_fraction /= m;
+  stats.reference_kl /= m;
   stats.grad_norm /= m;
   stats.samples = static_cast<int64_t>(samples.size());
   return stats;

@@ -36,6 +36,19 @@ struct PpoOptions {
   // extra no-grad scoring pass over the batch. With few episodes per update a noisy batch
   // otherwise drags a good BC policy far away.
   double target_kl = 0;
+  // > 0: before the policy epochs, fit the value head alone for this many epochs on the batch's
+  // returns, from the prompt features of the start-of-update pass (detached, so the extra epochs
+  // cost only the small MLP, not the decoder). With ~20 episodes per update the joint loss's few
+  // clipped steps leave the critic near a constant (explained variance ~0), so the advantages
+  // of the next updates are bare returns. A fresh Adam each update: nothing extra to checkpoint.
+  int value_fit_epochs = 0;
+  double value_fit_learning_rate = 1e-3;
+  // > 0: adds coef x KL(pi || pi_ref) over each step's candidates to the loss, pi_ref being the
+  // policy the trainer was built with (a run's `init`, i.e. BC; a resumed run reloads it the
+  // same way). A few noisy updates otherwise unlearn what BC got right on task types that the
+  // sampled batch rarely wins. Costs a no-grad pass with the reference LoRA per update, and a
+  // copy of the LoRA tensors.
+  double reference_kl_coef = 0;
 };
 
 struct PpoSample {
@@ -47,9 +60,18 @@ struct PpoSample {
 // GAE per episode; the last step is terminal (won, or capped as the paper counts it).
 std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda);
 
+// 1 - Var(ret - V) / Var(ret) with V the behaviour values the samples carry; 0 for < 2 samples
+// or returns without variance.
+double ExplainedVariance(const std::vector<PpoSample>& samples);
+
 struct PpoStats {
   // approx_kl: to the update's starting policy when target_kl > 0, else to the behaviour policy.
   double policy_loss = 0, value_loss = 0, entropy = 0, approx_kl = 0, clip_fraction = 0, grad_norm = 0;
+  // 1 - Var(return - V_behaviour) / Var(return) over the batch: how well the critic the actors
+  // used predicted these (unseen) returns. ~0 = no better than a constant.
+  double explained_variance = 0;
+  double value_fit_loss = 0;  // critic pre-fit: last epoch's mean loss (0 when off)
+  double reference_kl = 0;    // mean KL(pi || pi_ref) over the applied minibatches (0 when off)
   int64_t samples = 0;
   int minibatches = 0;        // minibatches applied
   bool stopped_early = false;  // target_kl reached before all epochs ran
@@ -67,8 +89,17 @@ class PpoTrainer {
   const std::vector<torch::Tensor>& parameters() const { return params_; }
 
  private:
+  // The critic pre-fit (PpoOptions::value_fit_epochs); returns the last epoch's mean loss.
+  absl::StatusOr<double> FitValueHead(const torch::Tensor& features, const std::vector<PpoSample>& samples,
+                                      uint64_t shuffle_seed);
+
+  // Log-probs [N, K_max] of every sample's candidates under the reference LoRA (0 past K), all
+  // ranks' shares summed. The live LoRA is swapped out and back.
+  absl::StatusOr<torch::Tensor> ReferenceLogProbs(const std::vector<PpoSample>& samples, size_t mb);
+
   agent::Policy* policy_;
   PpoOptions options_;
+  std::vector<torch::Tensor> reference_lora_;  // snapshot at construction when reference_kl_coef > 0
   int rank_, world_size_;
   std::function<void(torch::Tensor&)> all_reduce_;
   std::vector<torch::Tensor> params_;

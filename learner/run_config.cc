@@ -42,7 +42,9 @@ nlohmann::json RunConfig::TrainingFingerprint() const {
                    {"entropy_coef", ppo.entropy_coef}, {"value_coef", ppo.value_coef},
                    {"max_grad_norm", ppo.max_grad_norm}, {"gamma", ppo.gamma}, {"lambda", ppo.lambda},
                    {"learning_rate", ppo.learning_rate}, {"normalise_advantages", ppo.normalise_advantages},
-                   {"target_kl", ppo.target_kl}}}};
+                   {"target_kl", ppo.target_kl}, {"value_fit_epochs", ppo.value_fit_epochs},
+                   {"value_fit_learning_rate", ppo.value_fit_learning_rate},
+                   {"reference_kl_coef", ppo.reference_kl_coef}}}};
 }
 
 int RunConfig::ActorStepsPerVersion() const {
@@ -68,6 +70,13 @@ absl::Status RunConfig::Validate() const {
   if (ppo.epochs < 1 || ppo.minibatch_size < 1) return bad("ppo.epochs and ppo.minibatch_size must be >= 1");
   if (!(ppo.clip > 0) || !(ppo.learning_rate > 0) || !(ppo.max_grad_norm > 0)) {
     return bad("ppo.clip, ppo.learning_rate and ppo.max_grad_norm must be > 0");
+  }
+  if (!(ppo.reference_kl_coef >= 0) || !std::isfinite(ppo.reference_kl_coef)) {
+    return bad("ppo.reference_kl_coef must be a finite number >= 0 (0 = off)");
+  }
+  if (ppo.value_fit_epochs < 0) return bad("ppo.value_fit_epochs must be >= 0 (0 = off)");
+  if (!(ppo.value_fit_learning_rate > 0) || !std::isfinite(ppo.value_fit_learning_rate)) {
+    return bad("ppo.value_fit_learning_rate must be a finite number > 0");
   }
   if (!(ppo.target_kl >= 0) || !std::isfinite(ppo.target_kl)) return bad("ppo.target_kl must be a finite number >= 0 (0 = off)");
   if (!(ppo.gamma >= 0 && ppo.gamma <= 1) || !(ppo.lambda >= 0 && ppo.lambda <= 1)) return bad("ppo.gamma and ppo.lambda must be in [0, 1]");
@@ -110,7 +119,9 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                {"value_coef", Bind(&c.ppo.value_coef)}, {"max_grad_norm", Bind(&c.ppo.max_grad_norm)},
                {"gamma", Bind(&c.ppo.gamma)}, {"lambda", Bind(&c.ppo.lambda)},
                {"learning_rate", Bind(&c.ppo.learning_rate)}, {"normalise_advantages", Bind(&c.ppo.normalise_advantages)},
-               {"target_kl", Bind(&c.ppo.target_kl)}}},
+               {"target_kl", Bind(&c.ppo.target_kl)}, {"value_fit_epochs", Bind(&c.ppo.value_fit_epochs)},
+               {"value_fit_learning_rate", Bind(&c.ppo.value_fit_learning_rate)},
+               {"reference_kl_coef", Bind(&c.ppo.reference_kl_coef)}}},
       {"actors", {{"count", Bind(&c.actors)}, {"envs_per_actor", Bind(&c.envs_per_actor)},
                   {"split", Bind(&c.actor_split)}, {"metrics_port_base", Bind(&c.actor_metrics_port_base)},
                   {"steps_per_version", Bind(&c.steps_per_version)}}},

@@ -11,6 +11,7 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include "agent/episode_runner.h"
 #include "learner/collective.h"
 #include "tests/agent/test_policy.h"
 
@@ -57,6 +58,20 @@ TEST_F(PpoTest, GaeMatchesAHandComputedEpisode) {
   EXPECT_EQ(samples[0].step, &episodes[0].steps[0]);
   EXPECT_EQ(samples[2].step, &episodes[0].steps[2]);
   EXPECT_EQ(samples[3].step, &episodes[1].steps[0]);
+}
+
+TEST_F(PpoTest, ExplainedVarianceIsOneForAPerfectCriticAndZeroForAConstant) {
+  // Two one-step episodes (return = reward): a critic that knows them, then one that guesses 0.5.
+  std::vector<rl::Episode> episodes(2);
+  episodes[0].steps = {Step(1.0f, 1.0f, true)};
+  episodes[1].steps = {Step(0.0f, 0.0f, true)};
+  EXPECT_NEAR(ExplainedVariance(BuildPpoSamples(episodes, 0.99, 0.95)), 1.0, 1e-9);
+  episodes[0].steps[0].value = episodes[1].steps[0].value = 0.5f;
+  EXPECT_NEAR(ExplainedVariance(BuildPpoSamples(episodes, 0.99, 0.95)), 0.0, 1e-9);
+  // Backwards: worse than a constant is negative.
+  episodes[0].steps[0].value = 0.0f;
+  episodes[1].steps[0].value = 1.0f;
+  EXPECT_LT(ExplainedVariance(BuildPpoSamples(episodes, 0.99, 0.95)), 0.0);
 }
 
 std::vector<torch::Tensor> Snapshot(const std::vector<torch::Tensor>& params) {
@@ -199,6 +214,89 @@ TEST_F(PpoTest, UpdatesMoveProbabilityOntoTheRewardedAction) {
             std::abs(initial.values[0].item<double>() - 1.0 / 3));
 }
 
+// The critic pre-fit: value-head-only epochs on the batch's returns before the policy epochs
+// must leave the critic much closer to those returns than the joint loss alone does.
+TEST_F(PpoTest, CriticPreFitBringsTheValuesCloserToTheReturns) {
+  const auto episodes = SyntheticEpisodes(4, 5);
+  const auto samples = BuildPpoSamples(episodes, 0.99, 0.99);
+  auto value_error = [&](int fit_epochs, PpoStats* stats) {
+    auto policy = LoadTiny();
+    Perturb(*policy, 1);
+    PpoOptions o;
+    o.epochs = 1;
+    o.minibatch_size = 5;
+    o.learning_rate = 1e-4;
+    o.value_fit_epochs = fit_epochs;
+    o.value_fit_learning_rate = 3e-3;
+    PpoTrainer trainer(policy.get(), o);
+    auto st = trainer.Update(episodes, /*shuffle_seed=*/5);
+    EXPECT_TRUE(st.ok()) << st.status();
+    *stats = *st;
+    std::vector<agent::Decision> decisions;
+    for (const auto& s : samples) decisions.push_back(agent::DecisionOf(*s.step));
+    auto out = policy->Score(decisions);
+    EXPECT_TRUE(out.ok()) << out.status();
+    double sq = 0;
+    for (size_t i = 0; i < samples.size(); ++i) {
+      const double d = out->values[i].item<double>() - samples[i].ret;
+      sq += d * d;
+    }
+    return sq / samples.size();
+  };
+  PpoStats plain, fitted;
+  const double without = value_error(0, &plain);
+  const double with = value_error(40, &fitted);
+  EXPECT_EQ(plain.value_fit_loss, 0);
+  EXPECT_GT(fitted.value_fit_loss, 0);
+  EXPECT_TRUE(std::isfinite(fitted.value_fit_loss));
+  EXPECT_LT(with, 0.5 * without) << "value MSE " << without << " -> " << with;
+  // Both report the critic the actors had, which the pre-fit does not change.
+  EXPECT_DOUBLE_EQ(plain.explained_variance, fitted.explained_variance);
+}
+
+// KL(pi || pi_init) summed over the samples' candidates, pi_init = a freshly loaded copy.
+double KlToInitial(agent::Policy& policy, const std::vector<PpoSample>& samples) {
+  auto initial = LoadTiny();
+  Perturb(*initial, 1);
+  std::vector<agent::Decision> decisions;
+  for (const auto& s : samples) decisions.push_back(agent::DecisionOf(*s.step));
+  auto now = policy.Score(decisions);
+  auto ref = initial->Score(decisions);
+  EXPECT_TRUE(now.ok() && ref.ok());
+  auto mask = now->candidate_mask;
+  auto lp = torch::where(mask, now->log_probs, torch::zeros_like(now->log_probs));
+  auto lr = torch::where(mask, ref->log_probs, torch::zeros_like(ref->log_probs));
+  return torch::where(mask, lp.exp() * (lp - lr), torch::zeros_like(lp)).sum().item<double>() / samples.size();
+}
+
+// The reference KL term holds an aggressive update near the policy the trainer started from.
+TEST_F(PpoTest, ReferenceKlKeepsThePolicyNearItsInitialisation) {
+  const auto episodes = SyntheticEpisodes(4, 5);
+  const auto samples = BuildPpoSamples(episodes, 0.99, 0.99);
+  auto run = [&](double coef, PpoStats* stats) {
+    auto policy = LoadTiny();
+    Perturb(*policy, 1);
+    PpoOptions o;
+    o.epochs = 4;
+    o.minibatch_size = 5;
+    o.learning_rate = 0.02;
+    o.clip = 10;  // no clipping: only the KL term holds the policy back
+    o.reference_kl_coef = coef;
+    PpoTrainer trainer(policy.get(), o);
+    auto st = trainer.Update(episodes, /*shuffle_seed=*/7);
+    EXPECT_TRUE(st.ok()) << st.status();
+    *stats = *st;
+    return KlToInitial(*policy, samples);
+  };
+  PpoStats free_stats, held_stats;
+  const double free_kl = run(0, &free_stats);
+  const double held_kl = run(20, &held_stats);
+  EXPECT_EQ(free_stats.reference_kl, 0);
+  EXPECT_GT(held_stats.reference_kl, 0);
+  EXPECT_GT(free_kl, 1e-3) << "the free update must move the policy for the comparison to mean anything";
+  EXPECT_LT(held_kl, 0.5 * free_kl) << "KL to init " << free_kl << " (free) vs " << held_kl << " (held)";
+}
+
 int FreePort() {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in addr{};
@@ -218,11 +316,7 @@ TEST_F(PpoTest, CollectiveRejectsARankOutsideTheWorld) {
 }
 
 // Issue acceptance criterion: R data-parallel ranks make the same update as one rank.
-TEST_F(PpoTest, TwoRanksMakeTheSameUpdateAsOne) {
-  PpoOptions o;
-  o.epochs = 2;
-  o.minibatch_size = 7;  // 15 samples: 7, 7, 1, so the shares are uneven and rank 1 once gets none
-  o.learning_rate = 1e-4;
+void ExpectTwoRanksMatchOne(const PpoOptions& o) {
   const auto episodes = SyntheticEpisodes(5, 3);
   constexpr uint64_t kSeed = 21;
 
@@ -305,7 +399,29 @@ TEST_F(PpoTest, TwoRanksMakeTheSameUpdateAsOne) {
     EXPECT_NEAR(s.approx_kl, single_stats->approx_kl, 1e-6);
     EXPECT_NEAR(s.clip_fraction, single_stats->clip_fraction, 1e-6);
     EXPECT_NEAR(s.grad_norm, single_stats->grad_norm, 1e-5);
+    EXPECT_NEAR(s.value_fit_loss, single_stats->value_fit_loss, 1e-6);
+    EXPECT_NEAR(s.reference_kl, single_stats->reference_kl, 1e-6);
   }
+}
+
+PpoOptions TwoRankOptions() {
+  PpoOptions o;
+  o.epochs = 2;
+  o.minibatch_size = 7;  // 15 samples: 7, 7, 1, so the shares are uneven and rank 1 once gets none
+  o.learning_rate = 1e-4;
+  return o;
+}
+
+TEST_F(PpoTest, TwoRanksMakeTheSameUpdateAsOne) { ExpectTwoRanksMatchOne(TwoRankOptions()); }
+
+// The pre-fit's features come from each rank's share and are summed: every rank must fit the
+// same critic as one rank does.
+TEST_F(PpoTest, TwoRanksMakeTheSameUpdateAsOneWithPreFitKlStopAndReferenceKl) {
+  PpoOptions o = TwoRankOptions();
+  o.value_fit_epochs = 3;
+  o.target_kl = 1.0;
+  o.reference_kl_coef = 0.5;
+  ExpectTwoRanksMatchOne(o);
 }
 
 }  // namespace
