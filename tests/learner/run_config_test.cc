@@ -102,7 +102,8 @@ TEST_F(RunConfigTest, EveryValueIsRead) {
       "learner: {ranks: 2, updates: 3, steps_per_update: 64, max_policy_lag: 0, checkpoint_every: 2,\n"
       "          keep_checkpoints: 1, port: 6000, metrics_port: 9100, host: learner-0.viper}\n"
       "ppo: {epochs: 2, minibatch_size: 16, clip: 0.1, gamma: 0.95, lambda: 0.9, learning_rate: 3e-5,\n"
-      "      normalise_advantages: false}\n"
+      "      normalise_advantages: false, value_fit_epochs: 5, value_fit_learning_rate: 2e-3,\n"
+      "      reference_kl_coef: 0.3}\n"
       "actors: {count: 3, envs_per_actor: 8, split: valid_seen, steps_per_version: -1}\n"
       "captioner: {model: runs/cap, port: 6001, max_batch: 4, max_wait_ms: 2, host: 10.0.0.7}\n");
   ASSERT_TRUE(c.ok()) << c.status();
@@ -121,6 +122,9 @@ TEST_F(RunConfigTest, EveryValueIsRead) {
   EXPECT_DOUBLE_EQ(c->ppo.lambda, 0.9);
   EXPECT_DOUBLE_EQ(c->ppo.learning_rate, 3e-5);
   EXPECT_FALSE(c->ppo.normalise_advantages);
+  EXPECT_EQ(c->ppo.value_fit_epochs, 5);
+  EXPECT_DOUBLE_EQ(c->ppo.value_fit_learning_rate, 2e-3);
+  EXPECT_DOUBLE_EQ(c->ppo.reference_kl_coef, 0.3);
   EXPECT_EQ(c->actors, 3);
   EXPECT_EQ(c->actor_split, "valid_seen");
   EXPECT_EQ(c->steps_per_version, -1);
@@ -128,6 +132,7 @@ TEST_F(RunConfigTest, EveryValueIsRead) {
   EXPECT_EQ(c->captioner_max_batch, 4);
   const auto fp = c->TrainingFingerprint();
   EXPECT_EQ(fp["ppo"]["clip"], 0.1);
+  EXPECT_EQ(fp["ppo"]["reference_kl_coef"], 0.3);  // a resumed run must keep the same penalty
   EXPECT_EQ(fp["learner"]["ranks"], 2);
   EXPECT_EQ(fp["seed"], 7);
 }
@@ -153,6 +158,14 @@ TEST_F(RunConfigTest, ErrorsNameTheKeyAndTheSource) {
               AllOf(HasSubstr(kSource), HasSubstr("learner.ranks"), HasSubstr("wrong type")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {clip: 0}\n"), AllOf(HasSubstr(kSource), HasSubstr("ppo.clip")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {gamma: 1.5}\n"), AllOf(HasSubstr(kSource), HasSubstr("ppo.gamma")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {value_fit_epochs: -1}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.value_fit_epochs")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {value_fit_learning_rate: 0}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.value_fit_learning_rate")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {reference_kl_coef: -0.1}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.reference_kl_coef")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {reference_kl_coef: .nan}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.reference_kl_coef")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "learner: {ranks: 0}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("learner.ranks")));
   EXPECT_THAT(ErrorOf("policy: {base: /m, perception: video}\n"),
