@@ -95,6 +95,23 @@ PpoTrainer::PpoTrainer(agent::Policy* policy, PpoOptions options, int rank, int 
   }
 }
 
+absl::Status PpoTrainer::ScoreRankShares(
+    const std::vector<PpoSample>& samples, size_t mb,
+    const std::function<void(const models::ScoringOutput&, const torch::Tensor&)>& use) const {
+  for (size_t start = 0; start < samples.size(); start += mb * world_size_) {
+    std::vector<agent::Decision> decisions;
+    std::vector<int64_t> rows;
+    for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
+      decisions.push_back(agent::DecisionOf(*samples[k].step));
+      rows.push_back(static_cast<int64_t>(k));
+    }
+    if (decisions.empty()) continue;
+    VIPER_ASSIGN_OR_RETURN(auto out, policy_->Score(decisions));
+    use(out, torch::tensor(rows, torch::kInt64));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<PpoSample>& samples, size_t mb) {
   torch::NoGradGuard ng;
   auto live = policy_->model().LoraTensors();
@@ -109,25 +126,11 @@ absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<Pp
   size_t k_max = 0;
   for (const auto& s : samples) k_max = std::max(k_max, s.step->candidates.size());
   auto ref = torch::zeros({static_cast<int64_t>(samples.size()), static_cast<int64_t>(k_max)});
-  absl::Status status;
-  for (size_t start = 0; start < samples.size() && status.ok(); start += mb * world_size_) {
-    std::vector<agent::Decision> decisions;
-    std::vector<int64_t> index;
-    for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
-      decisions.push_back(agent::DecisionOf(*samples[k].step));
-      index.push_back(static_cast<int64_t>(k));
-    }
-    if (decisions.empty()) continue;
-    auto out = policy_->Score(decisions);
-    if (!out.ok()) {
-      status = out.status();
-      break;
-    }
-    auto lp = torch::where(out->candidate_mask, out->log_probs, torch::zeros_like(out->log_probs))
-                  .to(torch::kCPU, torch::kFloat32);
-    ref.index_copy_(0, torch::tensor(index, torch::kInt64), torch::nn::functional::pad(
+  const absl::Status status = ScoreRankShares(samples, mb, [&](const models::ScoringOutput& out, const torch::Tensor& rows) {
+    auto lp = torch::where(out.candidate_mask, out.log_probs, torch::zeros_like(out.log_probs)).to(torch::kCPU, torch::kFloat32);
+    ref.index_copy_(0, rows, torch::nn::functional::pad(
         lp, torch::nn::functional::PadFuncOptions({0, static_cast<int64_t>(k_max) - lp.size(1)})));
-  }
+  });
   // Put the live weights back before anything else can fail or score.
   for (size_t i = 0; i < live.size(); ++i) live[i].second.copy_(saved[i]);
   VIPER_RETURN_IF_ERROR(status);
@@ -162,25 +165,18 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
     torch::NoGradGuard ng;
     const int64_t n = static_cast<int64_t>(samples.size());
     start_logp = torch::zeros({n});
-    auto acc = start_logp.accessor<float, 1>();
-    for (size_t start = 0; start < samples.size(); start += mb * world_size_) {
-      std::vector<agent::Decision> decisions;
-      std::vector<int64_t> index;
-      for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
-        decisions.push_back(agent::DecisionOf(*samples[k].step));
-        index.push_back(static_cast<int64_t>(k));
-      }
-      if (decisions.empty()) continue;
-      VIPER_ASSIGN_OR_RETURN(auto out, policy_->Score(decisions));
-      auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32).contiguous();
-      auto lp_acc = lp.accessor<float, 2>();
-      for (size_t j = 0; j < index.size(); ++j) acc[index[j]] = lp_acc[j][samples[index[j]].step->chosen];
+    VIPER_RETURN_IF_ERROR(ScoreRankShares(samples, mb, [&](const models::ScoringOutput& out, const torch::Tensor& rows) {
+      auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32);
+      std::vector<int64_t> chosen;
+      const int64_t* row = rows.data_ptr<int64_t>();
+      for (int64_t j = 0; j < rows.size(0); ++j) chosen.push_back(samples[row[j]].step->chosen);
+      start_logp.index_copy_(0, rows, lp.gather(1, torch::tensor(chosen, torch::kInt64).unsqueeze(1)).squeeze(1));
       if (options_.value_fit_epochs > 0) {
         auto h = out.prompt_hidden.to(torch::kCPU, torch::kFloat32);
         if (!features.defined()) features = torch::zeros({n, h.size(1)});
-        features.index_copy_(0, torch::tensor(index, torch::kInt64), h);
+        features.index_copy_(0, rows, h);
       }
-    }
+    }));
     if (all_reduce_) all_reduce_(start_logp);
     if (options_.value_fit_epochs > 0) {
       // A rank with no share this batch still needs the right width for the sum.

@@ -93,6 +93,11 @@ class PpoTrainer {
   absl::StatusOr<double> FitValueHead(const torch::Tensor& features, const std::vector<PpoSample>& samples,
                                       uint64_t shuffle_seed);
 
+  // Scores this rank's share of the samples (sample k belongs to rank k mod R within each block
+  // of mb x R) in batches of up to mb, no grad, handing each output and its sample indices to
+  // `use`. Summing what every rank wrote gives every rank all N.
+  absl::Status ScoreRankShares(const std::vector<PpoSample>& samples, size_t mb,
+                               const std::function<void(const models::ScoringOutput&, const torch::Tensor&)>& use) const;
   // Log-probs [N, K_max] of every sample's candidates under the reference LoRA (0 past K), all
   // ranks' shares summed. The live LoRA is swapped out and back.
   absl::StatusOr<torch::Tensor> ReferenceLogProbs(const std::vector<PpoSample>& samples, size_t mb);
