@@ -1,27 +1,57 @@
 #include "learner/ppo.h"
 
 #include <cmath>
+#include <map>
+#include <string>
 
+#include "absl/strings/str_cat.h"
 #include "agent/episode_runner.h"
 #include "common/random.h"
 #include "common/status_macros.h"
 
 namespace viper::learner {
 
-std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda) {
+std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda,
+                                       const std::vector<double>* baselines) {
   std::vector<PpoSample> out;
-  for (const rl::Episode& e : episodes) {
+  for (size_t ei = 0; ei < episodes.size(); ++ei) {
+    const rl::Episode& e = episodes[ei];
+    auto value = [&](size_t i) { return baselines ? (*baselines)[ei] : static_cast<double>(e.steps[i].value); };
     const size_t n = e.steps.size();
     std::vector<PpoSample> samples(n);
     double gae = 0;
     for (size_t i = n; i-- > 0;) {
       const rl::StepRecord& s = e.steps[i];
-      const double next_value = i + 1 < n ? e.steps[i + 1].value : 0.0;
-      const double delta = s.reward + gamma * next_value - s.value;
+      const double next_value = i + 1 < n ? value(i + 1) : 0.0;
+      const double delta = s.reward + gamma * next_value - value(i);
       gae = delta + gamma * lambda * gae;
-      samples[i] = {&s, static_cast<float>(gae), static_cast<float>(gae + s.value)};
+      samples[i] = {&s, static_cast<float>(gae), static_cast<float>(gae + value(i))};
     }
     out.insert(out.end(), samples.begin(), samples.end());
+  }
+  return out;
+}
+
+std::vector<double> TaskMeanBaselines(const std::vector<rl::Episode>& episodes) {
+  std::map<std::string, std::pair<double, int>> by_task;  // reward sum, episodes
+  double all_sum = 0;
+  std::vector<double> total(episodes.size(), 0.0);
+  for (size_t i = 0; i < episodes.size(); ++i) {
+    for (const auto& s : episodes[i].steps) total[i] += s.reward;
+    auto& t = by_task[episodes[i].task_type];
+    t.first += total[i];
+    ++t.second;
+    all_sum += total[i];
+  }
+  std::vector<double> out(episodes.size(), 0.0);
+  const int all_n = static_cast<int>(episodes.size());
+  for (size_t i = 0; i < episodes.size(); ++i) {
+    const auto& [sum, n] = by_task[episodes[i].task_type];
+    if (n > 1) {
+      out[i] = (sum - total[i]) / (n - 1);
+    } else if (all_n > 1) {
+      out[i] = (all_sum - total[i]) / (all_n - 1);
+    }
   }
   return out;
 }
@@ -139,10 +169,19 @@ absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<Pp
 }
 
 absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& episodes, uint64_t shuffle_seed) {
-  std::vector<PpoSample> samples = BuildPpoSamples(episodes, options_.gamma, options_.lambda);
+  std::vector<double> baselines;
+  if (options_.baseline == "task_mean") {
+    baselines = TaskMeanBaselines(episodes);
+  } else if (options_.baseline != "critic") {
+    return absl::InvalidArgumentError(absl::StrCat("PPO baseline \"", options_.baseline, "\": expected critic or task_mean"));
+  }
+  std::vector<PpoSample> samples =
+      BuildPpoSamples(episodes, options_.gamma, options_.lambda, baselines.empty() ? nullptr : &baselines);
   if (samples.empty()) return absl::InvalidArgumentError("PPO update without samples");
   PpoStats stats;
-  stats.explained_variance = ExplainedVariance(samples);
+  // Always of the critic the actors used, whatever the advantages subtract.
+  stats.explained_variance =
+      ExplainedVariance(baselines.empty() ? samples : BuildPpoSamples(episodes, options_.gamma, options_.lambda));
   if (options_.normalise_advantages && samples.size() > 1) {
     double mean = 0, sq = 0;
     for (const auto& s : samples) mean += s.advantage;

@@ -49,6 +49,14 @@ struct PpoOptions {
   // sampled batch rarely wins. Costs a no-grad pass with the reference LoRA per update, and a
   // copy of the LoRA tensors.
   double reference_kl_coef = 0;
+  // What GAE subtracts: "critic" (the value head's V(s), METHOD.md) or "task_mean": for each
+  // episode a constant, the mean reward of the batch's *other* episodes of the same task type
+  // (of all other episodes when it is the only one of its type), as group-relative methods
+  // (GRPO, verl-agent) do per prompt. The critic still trains; only the advantages change. With
+  // ~20 episodes per update the critic predicts new batches no better than a constant, and
+  // success differs by task type (Cool ~0.9, Heat ~0.3 under BC): a shared baseline makes
+  // every Cool win look good and every Heat loss look bad.
+  std::string baseline = "critic";
 };
 
 struct PpoSample {
@@ -57,8 +65,14 @@ struct PpoSample {
   float ret = 0;  // GAE return: advantage + behaviour value
 };
 
-// GAE per episode; the last step is terminal (won, or capped as the paper counts it).
-std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda);
+// GAE per episode; the last step is terminal (won, or capped as the paper counts it). V is each
+// step's behaviour value, or with `baselines` (one per episode) that constant for all its steps.
+std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda,
+                                       const std::vector<double>* baselines = nullptr);
+
+// Per episode: the mean total reward of the other episodes of its task type, or of all other
+// episodes when none shares it (0 for a lone episode). See PpoOptions::baseline.
+std::vector<double> TaskMeanBaselines(const std::vector<rl::Episode>& episodes);
 
 // 1 - Var(ret - V) / Var(ret) with V the behaviour values the samples carry; 0 for < 2 samples
 // or returns without variance.

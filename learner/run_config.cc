@@ -44,7 +44,7 @@ nlohmann::json RunConfig::TrainingFingerprint() const {
                    {"learning_rate", ppo.learning_rate}, {"normalise_advantages", ppo.normalise_advantages},
                    {"target_kl", ppo.target_kl}, {"value_fit_epochs", ppo.value_fit_epochs},
                    {"value_fit_learning_rate", ppo.value_fit_learning_rate},
-                   {"reference_kl_coef", ppo.reference_kl_coef}}}};
+                   {"reference_kl_coef", ppo.reference_kl_coef}, {"baseline", ppo.baseline}}}};
 }
 
 int RunConfig::ActorStepsPerVersion() const {
@@ -73,6 +73,9 @@ absl::Status RunConfig::Validate() const {
   }
   if (!(ppo.reference_kl_coef >= 0) || !std::isfinite(ppo.reference_kl_coef)) {
     return bad("ppo.reference_kl_coef must be a finite number >= 0 (0 = off)");
+  }
+  if (ppo.baseline != "critic" && ppo.baseline != "task_mean") {
+    return bad(absl::StrCat("ppo.baseline is \"", ppo.baseline, "\"; expected critic or task_mean"));
   }
   if (ppo.value_fit_epochs < 0) return bad("ppo.value_fit_epochs must be >= 0 (0 = off)");
   if (!(ppo.value_fit_learning_rate > 0) || !std::isfinite(ppo.value_fit_learning_rate)) {
@@ -121,7 +124,7 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                {"learning_rate", Bind(&c.ppo.learning_rate)}, {"normalise_advantages", Bind(&c.ppo.normalise_advantages)},
                {"target_kl", Bind(&c.ppo.target_kl)}, {"value_fit_epochs", Bind(&c.ppo.value_fit_epochs)},
                {"value_fit_learning_rate", Bind(&c.ppo.value_fit_learning_rate)},
-               {"reference_kl_coef", Bind(&c.ppo.reference_kl_coef)}}},
+               {"reference_kl_coef", Bind(&c.ppo.reference_kl_coef)}, {"baseline", Bind(&c.ppo.baseline)}}},
       {"actors", {{"count", Bind(&c.actors)}, {"envs_per_actor", Bind(&c.envs_per_actor)},
                   {"split", Bind(&c.actor_split)}, {"metrics_port_base", Bind(&c.actor_metrics_port_base)},
                   {"steps_per_version", Bind(&c.steps_per_version)}}},

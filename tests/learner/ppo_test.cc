@@ -60,6 +60,44 @@ TEST_F(PpoTest, GaeMatchesAHandComputedEpisode) {
   EXPECT_EQ(samples[3].step, &episodes[1].steps[0]);
 }
 
+rl::Episode OneStep(const std::string& task, bool won) {
+  rl::Episode e;
+  e.task_type = task;
+  e.won = won;
+  e.steps = {Step(won ? 1.0f : 0.0f, 0.7f, true)};
+  return e;
+}
+
+TEST_F(PpoTest, TaskMeanBaselineIsTheLeaveOneOutMeanOfTheSameTaskType) {
+  const std::vector<rl::Episode> episodes = {OneStep("heat", true), OneStep("heat", false), OneStep("heat", true),
+                                             OneStep("cool", true)};
+  const auto b = TaskMeanBaselines(episodes);
+  ASSERT_EQ(b.size(), 4u);
+  EXPECT_DOUBLE_EQ(b[0], 0.5);  // the other heats: lost, won
+  EXPECT_DOUBLE_EQ(b[1], 1.0);  // won, won
+  EXPECT_DOUBLE_EQ(b[2], 0.5);
+  EXPECT_DOUBLE_EQ(b[3], 2.0 / 3);  // the only cool: all the others
+  EXPECT_EQ(TaskMeanBaselines({OneStep("heat", true)}), std::vector<double>{0.0});
+  // The baseline replaces the critic's 0.7 as V: A = r - b on a one-step episode.
+  const auto samples = BuildPpoSamples(episodes, 0.99, 0.95, &b);
+  EXPECT_NEAR(samples[0].advantage, 0.5, 1e-6);
+  EXPECT_NEAR(samples[1].advantage, -1.0, 1e-6);
+  EXPECT_NEAR(samples[3].advantage, 1.0 / 3, 1e-6);
+  EXPECT_NEAR(samples[1].ret, 0.0, 1e-6);
+  EXPECT_NEAR(BuildPpoSamples(episodes, 0.99, 0.95)[0].advantage, 0.3, 1e-6);  // without: 1 - 0.7
+}
+
+TEST_F(PpoTest, UnknownBaselineIsRefused) {
+  auto policy = LoadTiny();
+  ASSERT_NE(policy, nullptr);
+  PpoOptions o;
+  o.baseline = "median";
+  PpoTrainer trainer(policy.get(), o);
+  auto st = trainer.Update(SyntheticEpisodes(2, 2), 1);
+  EXPECT_EQ(st.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(std::string(st.status().message()).find("median"), std::string::npos) << st.status();
+}
+
 TEST_F(PpoTest, ExplainedVarianceIsOneForAPerfectCriticAndZeroForAConstant) {
   // Two one-step episodes (return = reward): a critic that knows them, then one that guesses 0.5.
   std::vector<rl::Episode> episodes(2);

@@ -103,7 +103,7 @@ TEST_F(RunConfigTest, EveryValueIsRead) {
       "          keep_checkpoints: 1, port: 6000, metrics_port: 9100, host: learner-0.viper}\n"
       "ppo: {epochs: 2, minibatch_size: 16, clip: 0.1, gamma: 0.95, lambda: 0.9, learning_rate: 3e-5,\n"
       "      normalise_advantages: false, value_fit_epochs: 5, value_fit_learning_rate: 2e-3,\n"
-      "      reference_kl_coef: 0.3}\n"
+      "      reference_kl_coef: 0.3, baseline: task_mean}\n"
       "actors: {count: 3, envs_per_actor: 8, split: valid_seen, steps_per_version: -1}\n"
       "captioner: {model: runs/cap, port: 6001, max_batch: 4, max_wait_ms: 2, host: 10.0.0.7}\n");
   ASSERT_TRUE(c.ok()) << c.status();
@@ -125,6 +125,7 @@ TEST_F(RunConfigTest, EveryValueIsRead) {
   EXPECT_EQ(c->ppo.value_fit_epochs, 5);
   EXPECT_DOUBLE_EQ(c->ppo.value_fit_learning_rate, 2e-3);
   EXPECT_DOUBLE_EQ(c->ppo.reference_kl_coef, 0.3);
+  EXPECT_EQ(c->ppo.baseline, "task_mean");
   EXPECT_EQ(c->actors, 3);
   EXPECT_EQ(c->actor_split, "valid_seen");
   EXPECT_EQ(c->steps_per_version, -1);
@@ -164,6 +165,8 @@ TEST_F(RunConfigTest, ErrorsNameTheKeyAndTheSource) {
               AllOf(HasSubstr(kSource), HasSubstr("ppo.value_fit_learning_rate")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {reference_kl_coef: -0.1}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("ppo.reference_kl_coef")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {baseline: median}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.baseline"), HasSubstr("median")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {reference_kl_coef: .nan}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("ppo.reference_kl_coef")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "learner: {ranks: 0}\n"),
