@@ -252,27 +252,38 @@ TEST_F(PpoTest, UpdatesMoveProbabilityOntoTheRewardedAction) {
             std::abs(initial.values[0].item<double>() - 1.0 / 3));
 }
 
+// A tiny policy (perturbation 1) after one update with `o` on `episodes`.
+std::unique_ptr<agent::Policy> UpdatedTiny(const PpoOptions& o, const std::vector<rl::Episode>& episodes,
+                                           uint64_t shuffle_seed, PpoStats* stats) {
+  auto policy = LoadTiny();
+  Perturb(*policy, 1);
+  PpoTrainer trainer(policy.get(), o);
+  auto st = trainer.Update(episodes, shuffle_seed);
+  EXPECT_TRUE(st.ok()) << st.status();
+  if (st.ok()) *stats = *st;
+  return policy;
+}
+
+std::vector<agent::Decision> DecisionsOf(const std::vector<PpoSample>& samples) {
+  std::vector<agent::Decision> out;
+  for (const auto& s : samples) out.push_back(agent::DecisionOf(*s.step));
+  return out;
+}
+
 // The critic pre-fit: value-head-only epochs on the batch's returns before the policy epochs
 // must leave the critic much closer to those returns than the joint loss alone does.
 TEST_F(PpoTest, CriticPreFitBringsTheValuesCloserToTheReturns) {
   const auto episodes = SyntheticEpisodes(4, 5);
   const auto samples = BuildPpoSamples(episodes, 0.99, 0.99);
   auto value_error = [&](int fit_epochs, PpoStats* stats) {
-    auto policy = LoadTiny();
-    Perturb(*policy, 1);
     PpoOptions o;
     o.epochs = 1;
     o.minibatch_size = 5;
     o.learning_rate = 1e-4;
     o.value_fit_epochs = fit_epochs;
     o.value_fit_learning_rate = 3e-3;
-    PpoTrainer trainer(policy.get(), o);
-    auto st = trainer.Update(episodes, /*shuffle_seed=*/5);
-    EXPECT_TRUE(st.ok()) << st.status();
-    *stats = *st;
-    std::vector<agent::Decision> decisions;
-    for (const auto& s : samples) decisions.push_back(agent::DecisionOf(*s.step));
-    auto out = policy->Score(decisions);
+    auto policy = UpdatedTiny(o, episodes, /*shuffle_seed=*/5, stats);
+    auto out = policy->Score(DecisionsOf(samples));
     EXPECT_TRUE(out.ok()) << out.status();
     double sq = 0;
     for (size_t i = 0; i < samples.size(); ++i) {
@@ -296,8 +307,7 @@ TEST_F(PpoTest, CriticPreFitBringsTheValuesCloserToTheReturns) {
 double KlToInitial(agent::Policy& policy, const std::vector<PpoSample>& samples) {
   auto initial = LoadTiny();
   Perturb(*initial, 1);
-  std::vector<agent::Decision> decisions;
-  for (const auto& s : samples) decisions.push_back(agent::DecisionOf(*s.step));
+  const auto decisions = DecisionsOf(samples);
   auto now = policy.Score(decisions);
   auto ref = initial->Score(decisions);
   EXPECT_TRUE(now.ok() && ref.ok());
@@ -312,19 +322,13 @@ TEST_F(PpoTest, ReferenceKlKeepsThePolicyNearItsInitialisation) {
   const auto episodes = SyntheticEpisodes(4, 5);
   const auto samples = BuildPpoSamples(episodes, 0.99, 0.99);
   auto run = [&](double coef, PpoStats* stats) {
-    auto policy = LoadTiny();
-    Perturb(*policy, 1);
     PpoOptions o;
     o.epochs = 4;
     o.minibatch_size = 5;
     o.learning_rate = 0.02;
     o.clip = 10;  // no clipping: only the KL term holds the policy back
     o.reference_kl_coef = coef;
-    PpoTrainer trainer(policy.get(), o);
-    auto st = trainer.Update(episodes, /*shuffle_seed=*/7);
-    EXPECT_TRUE(st.ok()) << st.status();
-    *stats = *st;
-    return KlToInitial(*policy, samples);
+    return KlToInitial(*UpdatedTiny(o, episodes, /*shuffle_seed=*/7, stats), samples);
   };
   PpoStats free_stats, held_stats;
   const double free_kl = run(0, &free_stats);
