@@ -11,12 +11,14 @@
 
 namespace viper::learner {
 
-std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma, double lambda,
-                                       const std::vector<double>* baselines) {
+std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma,
+                                       double lambda, const std::vector<double>* baselines) {
   std::vector<PpoSample> out;
   for (size_t ei = 0; ei < episodes.size(); ++ei) {
     const rl::Episode& e = episodes[ei];
-    auto value = [&](size_t i) { return baselines ? (*baselines)[ei] : static_cast<double>(e.steps[i].value); };
+    auto value = [&](size_t i) {
+      return baselines ? (*baselines)[ei] : static_cast<double>(e.steps[i].value);
+    };
     const size_t n = e.steps.size();
     std::vector<PpoSample> samples(n);
     double gae = 0;
@@ -74,12 +76,14 @@ double ExplainedVariance(const std::vector<PpoSample>& samples) {
   return var_ret > 0 ? 1 - var_err / var_ret : 0;
 }
 
-absl::StatusOr<double> PpoTrainer::FitValueHead(const torch::Tensor& features, const std::vector<PpoSample>& samples,
+absl::StatusOr<double> PpoTrainer::FitValueHead(const torch::Tensor& features,
+                                                const std::vector<PpoSample>& samples,
                                                 uint64_t shuffle_seed) {
   // Every rank runs the same fit on the same all-reduced features, so they stay identical
   // without exchanging gradients.
   models::ValueHead head = policy_->value_head();
-  if (!head) return absl::FailedPreconditionError("PPO critic pre-fit: the policy has no value head");
+  if (!head)
+    return absl::FailedPreconditionError("PPO critic pre-fit: the policy has no value head");
   std::vector<float> returns;
   for (const auto& s : samples) returns.push_back(s.ret);
   auto param = head->parameters();
@@ -98,7 +102,8 @@ absl::StatusOr<double> PpoTrainer::FitValueHead(const torch::Tensor& features, c
     epoch_loss = 0;
     for (size_t start = 0; start < order.size(); start += mb) {
       const size_t end = std::min(order.size(), start + mb);
-      auto idx = torch::tensor(std::vector<int64_t>(order.begin() + start, order.begin() + end), torch::kInt64)
+      auto idx = torch::tensor(std::vector<int64_t>(order.begin() + start, order.begin() + end),
+                               torch::kInt64)
                      .to(device);
       fit.zero_grad();
       auto pred = head->forward(x.index_select(0, idx)).to(torch::kFloat32);
@@ -111,17 +116,25 @@ absl::StatusOr<double> PpoTrainer::FitValueHead(const torch::Tensor& features, c
     epoch_loss /= order.size();
   }
   // The pre-fit's gradients must not leak into the first PPO minibatch.
-  for (auto& p : param) if (p.grad().defined()) p.mutable_grad().zero_();
+  for (auto& p : param)
+    if (p.grad().defined()) p.mutable_grad().zero_();
   return epoch_loss;
 }
 
 PpoTrainer::PpoTrainer(agent::Policy* policy, PpoOptions options, int rank, int world_size,
                        std::function<void(torch::Tensor&)> all_reduce)
-    : policy_(policy), options_(options), rank_(rank), world_size_(world_size), all_reduce_(std::move(all_reduce)) {
-  for (auto& p : policy_->Parameters(/*include_base=*/false)) if (p.requires_grad()) params_.push_back(p);
-  optimizer_ = std::make_unique<torch::optim::Adam>(params_, torch::optim::AdamOptions(options_.learning_rate));
+    : policy_(policy),
+      options_(options),
+      rank_(rank),
+      world_size_(world_size),
+      all_reduce_(std::move(all_reduce)) {
+  for (auto& p : policy_->Parameters(/*include_base=*/false))
+    if (p.requires_grad()) params_.push_back(p);
+  optimizer_ = std::make_unique<torch::optim::Adam>(
+      params_, torch::optim::AdamOptions(options_.learning_rate));
   if (options_.reference_kl_coef > 0) {
-    for (const auto& [name, t] : policy_->model().LoraTensors()) reference_lora_.push_back(t.detach().clone());
+    for (const auto& [name, t] : policy_->model().LoraTensors())
+      reference_lora_.push_back(t.detach().clone());
   }
 }
 
@@ -131,7 +144,8 @@ absl::Status PpoTrainer::ScoreRankShares(
   for (size_t start = 0; start < samples.size(); start += mb * world_size_) {
     std::vector<agent::Decision> decisions;
     std::vector<int64_t> rows;
-    for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_); k += world_size_) {
+    for (size_t k = start + rank_; k < std::min(samples.size(), start + mb * world_size_);
+         k += world_size_) {
       decisions.push_back(agent::DecisionOf(*samples[k].step));
       rows.push_back(static_cast<int64_t>(k));
     }
@@ -142,11 +156,13 @@ absl::Status PpoTrainer::ScoreRankShares(
   return absl::OkStatus();
 }
 
-absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<PpoSample>& samples, size_t mb) {
+absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<PpoSample>& samples,
+                                                            size_t mb) {
   torch::NoGradGuard ng;
   auto live = policy_->model().LoraTensors();
   if (live.size() != reference_lora_.size()) {
-    return absl::FailedPreconditionError("PPO reference KL: the policy's LoRA tensors changed since the trainer was built");
+    return absl::FailedPreconditionError(
+        "PPO reference KL: the policy's LoRA tensors changed since the trainer was built");
   }
   std::vector<torch::Tensor> saved;
   for (size_t i = 0; i < live.size(); ++i) {
@@ -156,11 +172,15 @@ absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<Pp
   size_t k_max = 0;
   for (const auto& s : samples) k_max = std::max(k_max, s.step->candidates.size());
   auto ref = torch::zeros({static_cast<int64_t>(samples.size()), static_cast<int64_t>(k_max)});
-  const absl::Status status = ScoreRankShares(samples, mb, [&](const models::ScoringOutput& out, const torch::Tensor& rows) {
-    auto lp = torch::where(out.candidate_mask, out.log_probs, torch::zeros_like(out.log_probs)).to(torch::kCPU, torch::kFloat32);
-    ref.index_copy_(0, rows, torch::nn::functional::pad(
-        lp, torch::nn::functional::PadFuncOptions({0, static_cast<int64_t>(k_max) - lp.size(1)})));
-  });
+  const absl::Status status = ScoreRankShares(
+      samples, mb, [&](const models::ScoringOutput& out, const torch::Tensor& rows) {
+        auto lp = torch::where(out.candidate_mask, out.log_probs, torch::zeros_like(out.log_probs))
+                      .to(torch::kCPU, torch::kFloat32);
+        ref.index_copy_(
+            0, rows,
+            torch::nn::functional::pad(lp, torch::nn::functional::PadFuncOptions(
+                                               {0, static_cast<int64_t>(k_max) - lp.size(1)})));
+      });
   // Put the live weights back before anything else can fail or score.
   for (size_t i = 0; i < live.size(); ++i) live[i].second.copy_(saved[i]);
   VIPER_RETURN_IF_ERROR(status);
@@ -168,20 +188,22 @@ absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<Pp
   return ref;
 }
 
-absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& episodes, uint64_t shuffle_seed) {
+absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& episodes,
+                                            uint64_t shuffle_seed) {
   std::vector<double> baselines;
   if (options_.baseline == "task_mean") {
     baselines = TaskMeanBaselines(episodes);
   } else if (options_.baseline != "critic") {
-    return absl::InvalidArgumentError(absl::StrCat("PPO baseline \"", options_.baseline, "\": expected critic or task_mean"));
+    return absl::InvalidArgumentError(
+        absl::StrCat("PPO baseline \"", options_.baseline, "\": expected critic or task_mean"));
   }
-  std::vector<PpoSample> samples =
-      BuildPpoSamples(episodes, options_.gamma, options_.lambda, baselines.empty() ? nullptr : &baselines);
+  std::vector<PpoSample> samples = BuildPpoSamples(episodes, options_.gamma, options_.lambda,
+                                                   baselines.empty() ? nullptr : &baselines);
   if (samples.empty()) return absl::InvalidArgumentError("PPO update without samples");
   PpoStats stats;
   // Always of the critic the actors used, whatever the advantages subtract.
-  stats.explained_variance =
-      ExplainedVariance(baselines.empty() ? samples : BuildPpoSamples(episodes, options_.gamma, options_.lambda));
+  stats.explained_variance = ExplainedVariance(
+      baselines.empty() ? samples : BuildPpoSamples(episodes, options_.gamma, options_.lambda));
   if (options_.normalise_advantages && samples.size() > 1) {
     double mean = 0, sq = 0;
     for (const auto& s : samples) mean += s.advantage;
@@ -204,18 +226,20 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
     torch::NoGradGuard ng;
     const int64_t n = static_cast<int64_t>(samples.size());
     start_logp = torch::zeros({n});
-    VIPER_RETURN_IF_ERROR(ScoreRankShares(samples, mb, [&](const models::ScoringOutput& out, const torch::Tensor& rows) {
-      auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32);
-      std::vector<int64_t> chosen;
-      const int64_t* row = rows.data_ptr<int64_t>();
-      for (int64_t j = 0; j < rows.size(0); ++j) chosen.push_back(samples[row[j]].step->chosen);
-      start_logp.index_copy_(0, rows, lp.gather(1, torch::tensor(chosen, torch::kInt64).unsqueeze(1)).squeeze(1));
-      if (options_.value_fit_epochs > 0) {
-        auto h = out.prompt_hidden.to(torch::kCPU, torch::kFloat32);
-        if (!features.defined()) features = torch::zeros({n, h.size(1)});
-        features.index_copy_(0, rows, h);
-      }
-    }));
+    VIPER_RETURN_IF_ERROR(ScoreRankShares(
+        samples, mb, [&](const models::ScoringOutput& out, const torch::Tensor& rows) {
+          auto lp = out.log_probs.to(torch::kCPU, torch::kFloat32);
+          std::vector<int64_t> chosen;
+          const int64_t* row = rows.data_ptr<int64_t>();
+          for (int64_t j = 0; j < rows.size(0); ++j) chosen.push_back(samples[row[j]].step->chosen);
+          start_logp.index_copy_(
+              0, rows, lp.gather(1, torch::tensor(chosen, torch::kInt64).unsqueeze(1)).squeeze(1));
+          if (options_.value_fit_epochs > 0) {
+            auto h = out.prompt_hidden.to(torch::kCPU, torch::kFloat32);
+            if (!features.defined()) features = torch::zeros({n, h.size(1)});
+            features.index_copy_(0, rows, h);
+          }
+        }));
     if (all_reduce_) all_reduce_(start_logp);
     if (options_.value_fit_epochs > 0) {
       // A rank with no share this batch still needs the right width for the sum.
@@ -237,7 +261,7 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
       const double global_count = static_cast<double>(end - start);
       std::vector<agent::Decision> decisions;
       std::vector<int64_t> chosen;
-      std::vector<float> old_logp, ref_logp, adv, ret;
+      std::vector<float> old_logp, adv, ret;
       std::vector<int64_t> rows;  // sample indices of this rank's share
       for (size_t k = start; k < end; ++k) {
         if (static_cast<int>((k - start) % world_size_) != rank_) continue;
@@ -245,13 +269,13 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
         decisions.push_back(agent::DecisionOf(*s.step));
         chosen.push_back(s.step->chosen);
         old_logp.push_back(s.step->behaviour_logp);
-        ref_logp.push_back(start_logp.defined() ? start_logp.data_ptr<float>()[order[k]] : s.step->behaviour_logp);
         adv.push_back(s.advantage);
         ret.push_back(s.ret);
         rows.push_back(static_cast<int64_t>(order[k]));
       }
       optimizer_->zero_grad();
-      torch::Tensor loss_policy = torch::zeros({}), loss_value = torch::zeros({}), entropy = torch::zeros({});
+      torch::Tensor loss_policy = torch::zeros({}), loss_value = torch::zeros({}),
+                    entropy = torch::zeros({});
       torch::Tensor reference_kl = torch::zeros({});
       double kl = 0, clipped = 0;
       if (!decisions.empty()) {
@@ -261,45 +285,61 @@ absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& epis
         auto old = torch::tensor(old_logp);
         auto a = torch::tensor(adv);
         auto ratio = torch::exp(logp - old);
-        auto surrogate = torch::min(ratio * a, torch::clamp(ratio, 1 - options_.clip, 1 + options_.clip) * a);
+        auto surrogate =
+            torch::min(ratio * a, torch::clamp(ratio, 1 - options_.clip, 1 + options_.clip) * a);
         loss_policy = -surrogate.sum() / global_count;
         loss_value = 0.5 * (out.values - torch::tensor(ret)).pow(2).sum() / global_count;
         // Padding candidates have log pi = -inf; keep them out of the graph so no 0 * inf appears.
-        auto safe_logp = torch::where(out.candidate_mask, out.log_probs, torch::zeros_like(out.log_probs));
-        auto plogp = torch::where(out.candidate_mask, safe_logp.exp() * safe_logp, torch::zeros_like(safe_logp));
+        auto safe_logp =
+            torch::where(out.candidate_mask, out.log_probs, torch::zeros_like(out.log_probs));
+        auto plogp = torch::where(out.candidate_mask, safe_logp.exp() * safe_logp,
+                                  torch::zeros_like(safe_logp));
         entropy = -plogp.sum() / global_count;
-        auto loss = loss_policy + options_.value_coef * loss_value - options_.entropy_coef * entropy;
+        auto loss =
+            loss_policy + options_.value_coef * loss_value - options_.entropy_coef * entropy;
         if (reference_logp.defined()) {
           auto ref = reference_logp.index_select(0, torch::tensor(rows, torch::kInt64))
                          .narrow(1, 0, safe_logp.size(1))
                          .to(safe_logp.device(), safe_logp.dtype());
-          auto terms = torch::where(out.candidate_mask, safe_logp.exp() * (safe_logp - ref), torch::zeros_like(safe_logp));
+          auto terms = torch::where(out.candidate_mask, safe_logp.exp() * (safe_logp - ref),
+                                    torch::zeros_like(safe_logp));
           reference_kl = terms.sum() / global_count;
           loss = loss + options_.reference_kl_coef * reference_kl;
         }
         loss.backward();
         torch::NoGradGuard ng;
-        auto moved = torch::exp(logp.detach() - torch::tensor(ref_logp));
+        // The KL stop measures the move from where this update began (else from the behaviour).
+        auto begun =
+            start_logp.defined()
+                ? start_logp.index_select(0, torch::tensor(rows, torch::kInt64)).to(logp.device())
+                : old;
+        auto moved = torch::exp(logp.detach() - begun);
         kl = ((moved - 1) - torch::log(moved)).sum().item<double>() / global_count;
-        clipped = (ratio - 1).abs().gt(options_.clip).to(torch::kFloat32).sum().item<double>() / global_count;
+        clipped = (ratio - 1).abs().gt(options_.clip).to(torch::kFloat32).sum().item<double>() /
+                  global_count;
       }
       {
         torch::NoGradGuard ng;
         std::vector<torch::Tensor> grads;
-        for (auto& p : params_) grads.push_back(p.grad().defined() ? p.grad().reshape({-1}) : torch::zeros({p.numel()}));
+        for (auto& p : params_)
+          grads.push_back(p.grad().defined() ? p.grad().reshape({-1}) : torch::zeros({p.numel()}));
         auto flat = torch::cat(grads);
         if (all_reduce_) all_reduce_(flat);
         int64_t offset = 0;
         for (auto& p : params_) {
           auto g = flat.narrow(0, offset, p.numel()).view(p.sizes());
-          if (p.grad().defined()) p.mutable_grad().copy_(g); else p.mutable_grad() = g.clone();
+          if (p.grad().defined())
+            p.mutable_grad().copy_(g);
+          else
+            p.mutable_grad() = g.clone();
           offset += p.numel();
         }
       }
       // Each rank's terms cover its share (normalised by the whole minibatch): summed, they are
       // the minibatch's, so every rank (rank 0 logs them) reports the same stats as one rank.
-      auto terms = torch::tensor({loss_policy.item<float>(), loss_value.item<float>(), entropy.item<float>(),
-                                  static_cast<float>(kl), static_cast<float>(clipped), reference_kl.item<float>()});
+      auto terms = torch::tensor({loss_policy.item<float>(), loss_value.item<float>(),
+                                  entropy.item<float>(), static_cast<float>(kl),
+                                  static_cast<float>(clipped), reference_kl.item<float>()});
       if (all_reduce_) all_reduce_(terms);
       // Every rank sees the same summed KL, so all stop at the same minibatch.
       if (options_.target_kl > 0 && terms[3].item<double>() > 1.5 * options_.target_kl) {

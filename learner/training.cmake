@@ -6,6 +6,7 @@ add_library(viper_learner_training
   ${CMAKE_CURRENT_LIST_DIR}/collective.cc
   ${CMAKE_CURRENT_LIST_DIR}/demonstrations.cc
   ${CMAKE_CURRENT_LIST_DIR}/learner_process.cc
+  ${CMAKE_CURRENT_LIST_DIR}/metrics_csv.cc
   ${CMAKE_CURRENT_LIST_DIR}/ppo.cc
   ${CMAKE_CURRENT_LIST_DIR}/run_config.cc
 )

@@ -9,6 +9,7 @@ set(VIPER_TRAINING_TEST_LIBS -Wl,--no-as-needed protobuf::libprotobuf -Wl,--as-n
 viper_test(ppo_test SRCS ppo_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(checkpoint_test SRCS checkpoint_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(run_config_test SRCS run_config_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
+viper_test(metrics_csv_test SRCS metrics_csv_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(demonstrations_test SRCS demonstrations_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 
 # Real processes on loopback: kill -9 an actor and the learner, resume, audit the ledger.
