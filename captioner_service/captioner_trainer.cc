@@ -22,18 +22,14 @@ namespace viper::captioner {
 
 namespace {
 
-int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) {
-  return static_cast<int>(f->size());
-}
+int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) { return static_cast<int>(f->size()); }
 
 // A tiny Florence-2: the base's four-stage DaViT layout and BART encoder-decoder, small widths.
-models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size,
-                                            const std::vector<int64_t>& dims,
-                                            const std::vector<int64_t>& depths,
-                                            const std::vector<int64_t>& strides, int window) {
-  models::Florence2Config c =
-      models::TinyFlorence2Config(vocab_size, /*d_model=*/128, /*layers=*/2, /*heads=*/4,
-                                  /*ffn_dim=*/256, /*window_size=*/window);
+models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size, const std::vector<int64_t>& dims,
+                                            const std::vector<int64_t>& depths, const std::vector<int64_t>& strides,
+                                            int window) {
+  models::Florence2Config c = models::TinyFlorence2Config(vocab_size, /*d_model=*/128, /*layers=*/2, /*heads=*/4,
+                                                          /*ffn_dim=*/256, /*window_size=*/window);
   c.vision.embed_dim = dims;
   // Heads (and channel groups) of 16 channels, at most 4: {16, 32, 64, 128} -> {1, 2, 4, 4}.
   c.vision.num_heads.clear();
@@ -57,35 +53,14 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size,
 
 }  // namespace
 
-std::vector<std::vector<int64_t>> LengthBuckets(const std::vector<size_t>& lengths, int groups) {
-  const int64_t n = static_cast<int64_t>(lengths.size());
-  std::vector<int64_t> by_length(n);
-  for (int64_t i = 0; i < n; ++i) by_length[i] = i;
-  std::stable_sort(by_length.begin(), by_length.end(),
-                   [&](int64_t a, int64_t b) { return lengths[a] < lengths[b]; });
-  const int64_t g_count = std::clamp<int64_t>(groups, 1, std::max<int64_t>(1, n));
-  std::vector<std::vector<int64_t>> buckets;
-  for (int64_t g = 0; g < g_count; ++g) {
-    buckets.emplace_back(by_length.begin() + g * n / g_count,
-                         by_length.begin() + (g + 1) * n / g_count);
-  }
-  return buckets;
-}
-
 absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
-  auto say = [&](const std::string& s) {
-    if (o.progress) o.progress(s);
-  };
+  auto say = [&](const std::string& s) { if (o.progress) o.progress(s); };
   if (o.threads > 0) torch::set_num_threads(o.threads);
   const auto t0 = std::chrono::steady_clock::now();
-  auto elapsed = [&] {
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  };
+  auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
   std::error_code ec;
   std::filesystem::create_directories(o.out_dir, ec);
-  if (ec)
-    return absl::InvalidArgumentError(
-        absl::StrCat("cannot create ", o.out_dir, ": ", ec.message()));
+  if (ec) return absl::InvalidArgumentError(absl::StrCat("cannot create ", o.out_dir, ": ", ec.message()));
 
   FrameCollectionOptions fo;
   fo.split = env::Split::kTrain;
@@ -93,8 +68,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   fo.seed = env::kDefaultGenerationSeed;
   // Each stage's feature grid, as the patch-embedding convs (kernel 7 pad 3, then kernel 3 pad 1)
   // produce it. Regions are counted on the finest grid that is supervised.
-  if (o.vision_strides.size() != 4)
-    return absl::InvalidArgumentError("vision_strides: four strides expected");
+  if (o.vision_strides.size() != 4) return absl::InvalidArgumentError("vision_strides: four strides expected");
   std::vector<int> stage_grid;
   for (int s = 0, g = o.image_size; s < 4; ++s) {
     const int kernel = s == 0 ? 7 : 3, pad = s == 0 ? 3 : 1;
@@ -106,32 +80,27 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   fo.region_grid = stage_grid[first_stage];
   auto frames = CollectFrames(fo);
   if (!frames.ok()) return frames.status();
-  say(absl::StrFormat("captioner: %d distinct training frames from %d train games (%.0f s)",
-                      frames->size(), o.max_games, elapsed()));
+  say(absl::StrFormat("captioner: %d distinct training frames from %d train games (%.0f s)", frames->size(),
+                      o.max_games, elapsed()));
 
   // Vocabulary: every word of the descriptions and of the task prompts.
   std::set<std::string> words;
   for (const auto& ex : *frames) {
-    for (absl::string_view w : absl::StrSplit(ex.description, ' ', absl::SkipEmpty()))
-      words.insert(std::string(w));
+    for (absl::string_view w : absl::StrSplit(ex.description, ' ', absl::SkipEmpty())) words.insert(std::string(w));
   }
   for (const auto& [tag, prompt] : FlorenceTaskPrompts()) {
-    for (absl::string_view w : absl::StrSplit(prompt, ' ', absl::SkipEmpty()))
-      words.insert(std::string(w));
+    for (absl::string_view w : absl::StrSplit(prompt, ' ', absl::SkipEmpty())) words.insert(std::string(w));
   }
   const std::string tok_path = o.out_dir + "/tokenizer.json";
-  if (absl::Status s = models::WriteWordLevelTokenizerJson(
-          tok_path, std::vector<std::string>(words.begin(), words.end()));
-      !s.ok())
-    return s;
+  if (absl::Status s = models::WriteWordLevelTokenizerJson(tok_path, std::vector<std::string>(words.begin(), words.end()));
+      !s.ok()) return s;
   auto tokenizer = models::LoadTokenizer(tok_path);
   if (!tokenizer.ok()) return tokenizer.status();
 
   ImageProcessorConfig proc;
   proc.size = o.image_size;
-  models::Florence2Config config =
-      TinyCaptionerConfig((*tokenizer)->vocab_size(), o.image_size, o.vision_dims, o.vision_depths,
-                          o.vision_strides, o.window_size);
+  models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o.image_size, o.vision_dims, o.vision_depths,
+                                                        o.vision_strides, o.window_size);
   auto model = models::Florence2ModelImpl::Random(config, o.seed);
   model->SetTrainable(true);
   model->train();
@@ -142,22 +111,20 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto pixels = PreprocessImages(ptrs, proc);
   if (!pixels.ok()) return pixels.status();
   for (auto& ex : *frames) std::string().swap(ex.image.rgb);  // 270 KB a frame, no longer needed
-  say(absl::StrFormat("captioner: preprocessed %d frames to %dx%d (%.0f s)", N_frames(frames),
-                      o.image_size, o.image_size, elapsed()));
+  say(absl::StrFormat("captioner: preprocessed %d frames to %dx%d (%.0f s)", N_frames(frames), o.image_size,
+                      o.image_size, elapsed()));
   const auto& tc = config.text;
   std::vector<std::vector<int64_t>> targets;
   size_t max_len = 0;
   for (const auto& ex : *frames) {
     std::vector<int64_t> t = {tc.bos_token_id};
-    for (int32_t id : (*tokenizer)->Encode(ex.description, /*add_special_tokens=*/false))
-      t.push_back(id);
+    for (int32_t id : (*tokenizer)->Encode(ex.description, /*add_special_tokens=*/false)) t.push_back(id);
     t.push_back(tc.eos_token_id);
     max_len = std::max(max_len, t.size());
     targets.push_back(std::move(t));
   }
   if (static_cast<int64_t>(max_len) + 1 > tc.max_position_embeddings) {
-    return absl::InternalError(
-        absl::StrCat("descriptions of ", max_len, " tokens exceed the decoder's positions"));
+    return absl::InternalError(absl::StrCat("descriptions of ", max_len, " tokens exceed the decoder's positions"));
   }
   const int64_t N = frames->size(), U = max_len;
   auto labels = torch::full({N, U}, tc.pad_token_id, torch::kInt64);
@@ -200,8 +167,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
         const int32_t most = *std::max_element(counts.begin(), counts.end());
         // A cell holds the type when it covers 1% of the cell, or is where most of a tiny one is.
         for (int c = 0; c < g * g; ++c) {
-          if (counts[c] > 0 && (counts[c] >= 0.01 * cell_area || counts[c] == most))
-            acc[i][c][type_index.at(r.type)] = 1;
+          if (counts[c] > 0 && (counts[c] >= 0.01 * cell_area || counts[c] == most)) acc[i][c][type_index.at(r.type)] = 1;
         }
       }
     }
@@ -211,8 +177,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   for (int64_t i = 0; i < N; ++i) {
     for (const auto& t : (*frames)[i].visible_objects) global[i][0][type_index.at(t)] = 1;
     for (const auto& r : (*frames)[i].regions) {
-      if (*std::max_element(r.cell_pixels.begin(), r.cell_pixels.end()) > 0)
-        global[i][0][type_index.at(r.type)] = 1;
+      if (*std::max_element(r.cell_pixels.begin(), r.cell_pixels.end()) > 0) global[i][0][type_index.at(r.type)] = 1;
     }
   }
   auto presence = torch::cat({global, cell_targets(grid)}, 1);
@@ -228,15 +193,12 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     // The presence loss of the best image-blind predictor (per-type frequencies), for comparison.
     auto f = presence.to(torch::kFloat32).mean(0).clamp(1e-6, 1 - 1e-6);  // per token and type
     const double prior_bce = -(f * f.log() + (1 - f) * (1 - f).log()).sum(1).mean().item<double>();
-    say(absl::StrFormat(
-        "captioner: %d entity types on a %dx%d grid, targets %.1f tokens on average (max %d), "
-        "image-blind presence loss %.3f",
-        k, grid, grid, len_sum / N, max_len, prior_bce));
+    say(absl::StrFormat("captioner: %d entity types on a %dx%d grid, targets %.1f tokens on average (max %d), "
+                        "image-blind presence loss %.3f", k, grid, grid, len_sum / N, max_len, prior_bce));
   }
   torch::nn::Linear aux_head(torch::nn::LinearOptions(config.text.d_model, presence.size(2)));
   auto prompt = std::vector<int64_t>();
-  for (int32_t id : (*tokenizer)->Encode(FlorenceTaskPrompts().at("<DETAILED_CAPTION>"), true))
-    prompt.push_back(id);
+  for (int32_t id : (*tokenizer)->Encode(FlorenceTaskPrompts().at("<DETAILED_CAPTION>"), true)) prompt.push_back(id);
   auto prompt_t = torch::tensor(prompt, torch::kInt64).unsqueeze(0);
 
   // Two groups: the text model, and the vision side (tower, projector, presence head), which may
@@ -244,8 +206,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   std::vector<torch::Tensor> params, text_params, vision_params;
   std::set<const void*> vision_set;
   for (const auto& [name, t] : model->NamedTensors()) {
-    if (name.find("vision_tower") != std::string::npos ||
-        name.find("multi_modal_projector") != std::string::npos) {
+    if (name.find("vision_tower") != std::string::npos || name.find("multi_modal_projector") != std::string::npos) {
       vision_set.insert(t.unsafeGetTensorImpl());
     }
   }
@@ -256,50 +217,30 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   }
   if (o.aux_weight > 0) {
     std::vector<torch::Tensor> head_params = aux_head->parameters();
-    for (auto& h : stage_heads)
-      for (auto& p : h->parameters()) head_params.push_back(p);
+    for (auto& h : stage_heads) for (auto& p : h->parameters()) head_params.push_back(p);
     for (auto& p : head_params) {
       params.push_back(p);
       vision_params.push_back(p);
     }
   }
-  say(absl::StrFormat(
-      "captioner: %d text and %d vision-side parameters",
-      [&] {
-        int64_t n = 0;
-        for (auto& p : text_params) n += p.numel();
-        return n;
-      }(),
-      [&] {
-        int64_t n = 0;
-        for (auto& p : vision_params) n += p.numel();
-        return n;
-      }()));
+  say(absl::StrFormat("captioner: %d text and %d vision-side parameters", [&] {
+    int64_t n = 0; for (auto& p : text_params) n += p.numel(); return n; }(), [&] {
+    int64_t n = 0; for (auto& p : vision_params) n += p.numel(); return n; }()));
   std::vector<torch::optim::OptimizerParamGroup> groups;
-  groups.emplace_back(text_params,
-                      std::make_unique<torch::optim::AdamWOptions>(
-                          torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
-  groups.emplace_back(vision_params,
-                      std::make_unique<torch::optim::AdamWOptions>(
-                          torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
-  torch::optim::AdamW opt(std::move(groups),
-                          torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
+  groups.emplace_back(text_params, std::make_unique<torch::optim::AdamWOptions>(
+                                       torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
+  groups.emplace_back(vision_params, std::make_unique<torch::optim::AdamWOptions>(
+                                         torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
+  torch::optim::AdamW opt(std::move(groups), torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
   Rng rng(o.seed);
-  const std::vector<std::vector<int64_t>> buckets = [&] {
-    std::vector<size_t> lengths;
-    for (const auto& t : targets) lengths.push_back(t.size());
-    return LengthBuckets(lengths, o.length_buckets);
-  }();
   const double budget_s = o.minutes * 60.0;
   const double train_start = elapsed();
   double ema = 0, aux_ema = 0;
-  double t_vision = 0, t_forward = 0,
-         t_backward = 0;  // seconds: vision forward, whole forward, backward + step
+  double t_vision = 0, t_forward = 0, t_backward = 0;  // seconds: vision forward, whole forward, backward + step
   int step = 0;
   for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
     std::vector<int64_t> idx;
-    const auto& bucket = buckets[rng.Uniform(buckets.size())];
-    for (int b = 0; b < o.batch_size; ++b) idx.push_back(bucket[rng.Uniform(bucket.size())]);
+    for (int b = 0; b < o.batch_size; ++b) idx.push_back(static_cast<int64_t>(rng.Uniform(N)));
     // Decode only up to the batch's longest target (most are far shorter than a room overview).
     size_t batch_len = 1;
     for (int64_t i : idx) batch_len = std::max(batch_len, targets[i].size());
@@ -309,8 +250,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     std::vector<models::DaViTFeatures> stages;
     auto image_tokens = model->EncodeImage(px, &stages);
     t_vision += elapsed() - t_fwd;
-    auto enc = model->EncodeWithImageTokens(image_tokens,
-                                            prompt_t.expand({o.batch_size, prompt_t.size(1)}));
+    auto enc = model->EncodeWithImageTokens(image_tokens, prompt_t.expand({o.batch_size, prompt_t.size(1)}));
     const int64_t ub = static_cast<int64_t>(batch_len);
     auto logits = model->DecodeLogits(dec_in.index_select(0, index).narrow(1, 0, ub),
                                       dec_mask.index_select(0, index).narrow(1, 0, ub), enc);
@@ -328,8 +268,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       auto bce = [&](const torch::Tensor& logits, const torch::Tensor& targets) {
         return torch::nn::functional::binary_cross_entropy_with_logits(
                    logits, targets.index_select(0, index).to(torch::kFloat32),
-                   torch::nn::functional::BinaryCrossEntropyWithLogitsFuncOptions().reduction(
-                       torch::kSum)) /
+                   torch::nn::functional::BinaryCrossEntropyWithLogitsFuncOptions().reduction(torch::kSum)) /
                static_cast<double>(o.batch_size * targets.size(1));
       };
       auto aux = bce(aux_head(image_tokens), presence);
@@ -346,8 +285,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     const double decay = frac < 0.75 ? 1.0 : 0.5 * (1 + std::cos(M_PI * (frac - 0.75) / 0.25));
     const double lr = o.learning_rate * std::min(1.0, (step + 1) / 50.0) * decay;
     static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[0].options()).lr(lr);
-    static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[1].options())
-        .lr(lr * o.vision_lr_scale);
+    static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[1].options()).lr(lr * o.vision_lr_scale);
     const double t_bwd = elapsed();
     t_forward += t_bwd - t_fwd;
     opt.zero_grad();
@@ -359,38 +297,24 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     ema = step == 0 ? l : 0.95 * ema + 0.05 * l;
     aux_ema = step == 0 ? aux_l : 0.95 * aux_ema + 0.05 * aux_l;
     if (step % 50 == 0) {
-      say(absl::StrFormat(
-          "captioner: step %d  loss %.3f  aux %.3f  lr %.2g  %.1f steps/s  %.0f s  "
-          "(ms/step: vision fwd %.0f, fwd %.0f, bwd+step %.0f)",
-          step, ema, aux_ema, lr, (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(),
-          1e3 * t_vision / (step + 1), 1e3 * t_forward / (step + 1),
-          1e3 * t_backward / (step + 1)));
+      say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  lr %.2g  %.1f steps/s  %.0f s  "
+                          "(ms/step: vision fwd %.0f, fwd %.0f, bwd+step %.0f)", step, ema, aux_ema, lr,
+                          (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(),
+                          1e3 * t_vision / (step + 1), 1e3 * t_forward / (step + 1), 1e3 * t_backward / (step + 1)));
     }
   }
   model->eval();
   model->SetTrainable(false);
   if (absl::Status s = model->SaveFolder(o.out_dir); !s.ok()) return s;
   if (absl::Status s = WriteImageProcessorConfig(proc, o.out_dir); !s.ok()) return s;
-  nlohmann::json info = {{"trained_by", "viper captioner train"},
-                         {"frames", N},
-                         {"steps", step},
-                         {"final_loss_ema", ema},
-                         {"seconds", elapsed()},
-                         {"image_size", o.image_size},
-                         {"batch_size", o.batch_size},
-                         {"learning_rate", o.learning_rate},
-                         {"aux_weight", o.aux_weight},
-                         {"aux_first_stage", o.aux_first_stage},
-                         {"vision_lr_scale", o.vision_lr_scale},
-                         {"final_aux_loss_ema", aux_ema},
-                         {"vision_dims", o.vision_dims},
-                         {"vision_depths", o.vision_depths},
-                         {"vision_strides", o.vision_strides},
-                         {"window_size", o.window_size},
-                         {"length_buckets", o.length_buckets}};
+  nlohmann::json info = {{"trained_by", "viper captioner train"}, {"frames", N}, {"steps", step},
+                         {"final_loss_ema", ema}, {"seconds", elapsed()}, {"image_size", o.image_size},
+                         {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate},
+                         {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
+                         {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
+                         {"vision_strides", o.vision_strides}, {"window_size", o.window_size}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";
-  say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir,
-                      elapsed()));
+  say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir, elapsed()));
   return absl::OkStatus();
 }
 

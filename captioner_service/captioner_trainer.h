@@ -4,7 +4,6 @@
 // that FlorenceCaptioner (and Florence2ModelImpl::FromFolder) reads.
 #pragma once
 
-#include <cstdint>
 #include <functional>
 #include <string>
 #include <vector>
@@ -18,7 +17,7 @@ struct CaptionerTrainOptions {
   // The tiny model's input size (the real Florence-2 uses 768): 96 takes half the time of 128 per
   // step and did as well per step, so it gets twice the steps in the budget.
   int image_size = 96;
-  double minutes = 9.0;  // wall-clock budget for the optimisation loop
+  double minutes = 9.0;       // wall-clock budget for the optimisation loop
   int max_steps = 1000000;
   int batch_size = 32;
   // Without the presence loss 2e-3 stalled on the text prior; with it 1.5e-3 and 6e-4 did alike.
@@ -41,11 +40,8 @@ struct CaptionerTrainOptions {
   // Patch-embedding strides of the four stages; Florence-2's are 4, 2, 2, 2 (768 px -> 24 x 24
   // image tokens). A small input keeps more tokens with a stride of 1 in the last stages.
   std::vector<int64_t> vision_strides = {4, 2, 2, 2};
-  // Batches drawn from this many target-length groups (LengthBuckets; 1 = from all frames).
-  int length_buckets = 4;
-  int window_size = 6;  // DaViT window attention size
-  double vision_lr_scale =
-      1.0;  // learning rate of the vision side (tower, projector, head) / text's
+  int window_size = 6;         // DaViT window attention size
+  double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   uint64_t seed = 1;
   // torch intra-op threads: on 2 cores shared with other jobs, 2 threads ran 7x slower than 1.
   int threads = 1;
@@ -53,11 +49,5 @@ struct CaptionerTrainOptions {
 };
 
 absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& options);
-
-// Frame indices sorted by target length and cut into `groups` equal-count groups (sizes differ by
-// at most one). A step draws a group uniformly, then frames from it uniformly: every frame keeps
-// the same chance per step, but a batch pads its decoder only to its own group's longest target
-// (a room overview is ~3x an average caption and would otherwise set the length of most batches).
-std::vector<std::vector<int64_t>> LengthBuckets(const std::vector<size_t>& lengths, int groups);
 
 }  // namespace viper::captioner

@@ -37,9 +37,8 @@ captioner::CaptionSettings SettingsFromFlags(const ArgParser& p) {
 }  // namespace
 
 int CaptionerTrain(const Args& args) {
-  ArgParser p("captioner train",
-              "Trains the embedded tiny Florence-2 captioner on household-environment frames "
-              "and their ground-truth descriptions; writes a Hugging Face folder.");
+  ArgParser p("captioner train", "Trains the embedded tiny Florence-2 captioner on household-environment frames "
+                                 "and their ground-truth descriptions; writes a Hugging Face folder.");
   const captioner::CaptionerTrainOptions d;  // the flags' defaults are the options' defaults
   p.AddString("out", "runs/captioner", "output model folder");
   p.AddDouble("minutes", d.minutes, "optimisation time budget");
@@ -49,21 +48,15 @@ int CaptionerTrain(const Args& args) {
   p.AddInt("image-size", d.image_size, "model input size");
   p.AddInt("seed", static_cast<int64_t>(d.seed), "initialisation seed");
   p.AddDouble("aux-weight", d.aux_weight, "weight of the auxiliary object-presence loss (0 = off)");
-  p.AddInt("aux-first-stage", d.aux_first_stage,
-           "also supervise presence on DaViT stages from this one (1-3; 3 = image tokens only)");
-  p.AddString("vision-dims", absl::StrJoin(d.vision_dims, ","),
-              "DaViT stage widths, comma-separated (four stages)");
-  p.AddString("vision-depths", absl::StrJoin(d.vision_depths, ","),
-              "DaViT blocks per stage, comma-separated (0 = just the patch embedding)");
+  p.AddInt("aux-first-stage", d.aux_first_stage, "also supervise presence on DaViT stages from this one (1-3; 3 = image tokens only)");
+  p.AddString("vision-dims", absl::StrJoin(d.vision_dims, ","), "DaViT stage widths, comma-separated (four stages)");
+  p.AddString("vision-depths", absl::StrJoin(d.vision_depths, ","), "DaViT blocks per stage, comma-separated (0 = just the patch embedding)");
   p.AddString("vision-strides", absl::StrJoin(d.vision_strides, ","),
               "DaViT patch-embedding strides per stage, comma-separated (Florence-2: 4,2,2,2)");
   p.AddInt("window", d.window_size, "DaViT window attention size");
-  p.AddInt("length-buckets", d.length_buckets,
-           "draw each batch from one of this many target-length groups (1 = off)");
   p.AddDouble("vision-lr-scale", d.vision_lr_scale, "vision-side learning rate relative to --lr");
   p.AddInt("threads", d.threads, "torch intra-op threads (1 is faster when the cores are shared)");
-  p.AddInt("max-steps", d.max_steps,
-           "stop after this many steps (the schedule then follows steps)");
+  p.AddInt("max-steps", d.max_steps, "stop after this many steps (the schedule then follows steps)");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   captioner::CaptionerTrainOptions o;
@@ -80,7 +73,6 @@ int CaptionerTrain(const Args& args) {
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));
   o.threads = static_cast<int>(p.GetInt("threads"));
   o.window_size = static_cast<int>(p.GetInt("window"));
-  o.length_buckets = static_cast<int>(p.GetInt("length-buckets"));
   auto int_list = [&](const std::string& flag, int64_t min, std::vector<int64_t>* out) {
     out->clear();
     for (absl::string_view d : absl::StrSplit(p.GetString(flag), ',', absl::SkipEmpty())) {
@@ -90,17 +82,14 @@ int CaptionerTrain(const Args& args) {
     }
     return out->size() == 4;
   };
-  if (!int_list("vision-dims", 1, &o.vision_dims) ||
-      !int_list("vision-depths", 0, &o.vision_depths) ||
-      !int_list("vision-strides", 1, &o.vision_strides) || o.window_size < 1) {
-    return Fail(absl::InvalidArgumentError(
-        "--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
-        "--vision-strides: four strides >= 1, --window >= 1"));
+  if (!int_list("vision-dims", 1, &o.vision_dims) || !int_list("vision-depths", 0, &o.vision_depths) ||
+      !int_list("vision-strides", 1, &o.vision_strides) ||
+      o.window_size < 1) {
+    return Fail(absl::InvalidArgumentError("--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
+                                           "--vision-strides: four strides >= 1, --window >= 1"));
   }
-  if (o.minutes <= 0 || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32 ||
-      o.length_buckets < 1) {
-    return Fail(absl::InvalidArgumentError(
-        "--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32, --length-buckets >= 1"));
+  if (o.minutes <= 0 || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
+    return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
   }
   o.progress = [](const std::string& line) { std::cout << line << std::endl; };
   if (absl::Status s = captioner::TrainTinyCaptioner(o); !s.ok()) return Fail(s);
@@ -108,9 +97,8 @@ int CaptionerTrain(const Args& args) {
 }
 
 int CaptionerEval(const Args& args) {
-  ArgParser p("captioner eval",
-              "Captions frames of a split and scores object mentions against the renderer's "
-              "ground truth (micro precision and recall over visible object types).");
+  ArgParser p("captioner eval", "Captions frames of a split and scores object mentions against the renderer's "
+                                "ground truth (micro precision and recall over visible object types).");
   p.AddString("model", "runs/captioner", "captioner model folder");
   p.AddString("split", "valid_unseen", "split to draw frames from");
   p.AddInt("games", 134, "games to collect frames from");
@@ -118,8 +106,7 @@ int CaptionerEval(const Args& args) {
   p.AddInt("batch", 16, "captioning batch size");
   p.AddInt("examples", 3, "example captions to print");
   p.AddBool("json", "print JSON");
-  p.AddBool("oracle",
-            "score the ground-truth descriptions instead of captions (the metric's ceiling)");
+  p.AddBool("oracle", "score the ground-truth descriptions instead of captions (the metric's ceiling)");
   AddCaptionFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
@@ -141,8 +128,7 @@ int CaptionerEval(const Args& args) {
   const size_t batch = std::max<int64_t>(1, p.GetInt("batch"));
   for (size_t i = 0; i < frames->size(); i += batch) {
     std::vector<const captioner::Image*> imgs;
-    for (size_t j = i; j < std::min(frames->size(), i + batch); ++j)
-      imgs.push_back(&(*frames)[j].image);
+    for (size_t j = i; j < std::min(frames->size(), i + batch); ++j) imgs.push_back(&(*frames)[j].image);
     auto caps = (*cap)->Caption(imgs, settings);
     if (!caps.ok()) return Fail(caps.status());
     if (p.GetBool("oracle")) {
@@ -157,42 +143,31 @@ int CaptionerEval(const Args& args) {
       }
     }
   }
-  const double seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  json out = {{"model", p.GetString("model")},
-              {"model_id", (*cap)->model_id()},
-              {"split", p.GetString("split")},
-              {"frames", frames->size()},
-              {"object_mention_precision", score.precision()},
-              {"object_mention_recall", score.recall()},
-              {"true_positives", score.true_positives},
-              {"false_positives", score.false_positives},
-              {"false_negatives", score.false_negatives},
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  json out = {{"model", p.GetString("model")}, {"model_id", (*cap)->model_id()}, {"split", p.GetString("split")},
+              {"frames", frames->size()}, {"object_mention_precision", score.precision()},
+              {"object_mention_recall", score.recall()}, {"true_positives", score.true_positives},
+              {"false_positives", score.false_positives}, {"false_negatives", score.false_negatives},
               {"exact_match", frames->empty() ? 0.0 : static_cast<double>(exact) / frames->size()},
-              {"captions_per_s", frames->size() / seconds},
-              {"examples", examples}};
+              {"captions_per_s", frames->size() / seconds}, {"examples", examples}};
   std::cout << out.dump(1) << "\n";
   return 0;
 }
 
 int Caption(const Args& args) {
   ArgParser p("caption", "Prints a caption for each image file (PNG/JPEG).");
-  p.AddString("model", "runs/captioner",
-              "captioner model folder (a Florence-2 HF folder or the trained tiny one)");
+  p.AddString("model", "runs/captioner", "captioner model folder (a Florence-2 HF folder or the trained tiny one)");
   AddCaptionFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  if (p.positional().empty())
-    return Fail(absl::InvalidArgumentError("caption: give one or more image files"));
+  if (p.positional().empty()) return Fail(absl::InvalidArgumentError("caption: give one or more image files"));
   std::vector<captioner::Image> images;
   for (const auto& path : p.positional()) {
     cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
-    if (bgr.empty())
-      return Fail(absl::InvalidArgumentError(absl::StrCat("cannot read image ", path)));
+    if (bgr.empty()) return Fail(absl::InvalidArgumentError(absl::StrCat("cannot read image ", path)));
     cv::Mat rgb;
     cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
-    images.push_back({rgb.cols, rgb.rows,
-                      std::string(reinterpret_cast<const char*>(rgb.data), rgb.total() * 3)});
+    images.push_back({rgb.cols, rgb.rows, std::string(reinterpret_cast<const char*>(rgb.data), rgb.total() * 3)});
   }
   auto cap = captioner::FlorenceCaptioner::Load(p.GetString("model"));
   if (!cap.ok()) return Fail(cap.status());
@@ -200,8 +175,7 @@ int Caption(const Args& args) {
   for (const auto& i : images) ptrs.push_back(&i);
   auto caps = (*cap)->Caption(ptrs, SettingsFromFlags(p));
   if (!caps.ok()) return Fail(caps.status());
-  for (size_t i = 0; i < caps->size(); ++i)
-    std::cout << p.positional()[i] << ": " << (*caps)[i] << "\n";
+  for (size_t i = 0; i < caps->size(); ++i) std::cout << p.positional()[i] << ": " << (*caps)[i] << "\n";
   return 0;
 }
 
