@@ -38,10 +38,8 @@ struct CaptionerTrainOptions {
   std::vector<int64_t> vision_dims = {32, 32, 64, 128};
   std::vector<int64_t> vision_depths = {0, 1, 1, 1};
   // Patch-embedding strides of the four stages; Florence-2's are 4, 2, 2, 2 (768 px -> 24 x 24
-  // image tokens). At 96 px those give 3 x 3 tokens; a stride of 1 in the last stage keeps 6 x 6
-  // (and a 6 x 6 presence grid): in the 9-minute budget P/R 0.84 / 0.83 on valid_unseen against
-  // 0.79 / 0.80, despite 3,450 steps instead of 4,861. 128 px (8 x 8) got too few steps (0.55).
-  std::vector<int64_t> vision_strides = {4, 2, 2, 1};
+  // image tokens). A small input keeps more tokens with a stride of 1 in the last stages.
+  std::vector<int64_t> vision_strides = {4, 2, 2, 2};
   int window_size = 6;         // DaViT window attention size
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   uint64_t seed = 1;
