@@ -151,6 +151,7 @@ int Eval(const Args& args) {
   p.AddInt("max-games", 0, "first N games of the split (0 = all)");
   p.AddInt("envs", 8, "environments played at once");
   p.AddBool("sample", "sample actions instead of greedy");
+  p.AddInt("sample-seed", -1, "seed of --sample's draws (-1: the game seed), to average over several");
   AddThreadsFlag(p);
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
@@ -161,6 +162,9 @@ int Eval(const Args& args) {
   if (!env_options.ok()) return Fail(env_options.status());
   auto split = env::ParseSplit(p.GetString("split"));
   if (!split.ok()) return Fail(split.status());
+  if (p.GetInt("sample-seed") < -1) return Fail(absl::InvalidArgumentError("--sample-seed must be -1 or >= 0"));
+  const uint64_t sample_seed =
+      p.GetInt("sample-seed") < 0 ? env_options->seed : static_cast<uint64_t>(p.GetInt("sample-seed"));
   agent::EvaluationOptions eo;
   eo.split = *split;
   eo.max_games = static_cast<int>(p.GetInt("max-games"));
@@ -192,7 +196,7 @@ int Eval(const Args& args) {
           agent_name == "oracle" ? absl::StatusOr<std::unique_ptr<agent::Describer>>(agent::MakeTextOracleDescriber())
                                  : DescriberFromFlags(p, &cap);
       if (!describer.ok()) return Fail(describer.status());
-      agent::PolicyChooser chooser(policy.get(), !p.GetBool("sample"), env_options->seed);
+      agent::PolicyChooser chooser(policy.get(), !p.GetBool("sample"), sample_seed);
       table = agent::Evaluate(eo, describer->get(), &chooser);
       row = agent_name == "oracle" ? p.GetString("name") + " (text oracle)" : p.GetString("name");
     } else {

@@ -57,21 +57,35 @@ rm -rf "$RUN"   # a fresh PPO run on top of this BC policy (a crashed run resume
 $VIPER cluster --config "$CONFIG"
 PPO_CKPT=$(ls -d "$RUN"/checkpoints/ckpt-* | tail -1)
 $VIPER learner audit --run "$RUN"
-stage 10/11 "evaluation on valid_unseen (greedy), laid out like the paper's Table 1"
+stage 10/11 "evaluation on valid_unseen (greedy; then sampled, mean of 3 draws), laid out like the paper's Table 1"
 GAMES=$([ $SMOKE = 1 ] && echo 12 || echo 0)
+DRAWS=$([ $SMOKE = 1 ] && echo 1 || echo "1 2 3")
 {
   $VIPER eval --agents expert,random --split valid_unseen --max-games $GAMES --json > "$OUT/eval_baselines.json"
   $VIPER eval --checkpoint "$OUT/bc/best" --name BC --captioner "$CAPTIONER" --split valid_unseen \
     --max-games $GAMES --json > "$OUT/eval_bc.json"
   $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO --captioner "$CAPTIONER" --split valid_unseen \
     --max-games $GAMES --json > "$OUT/eval_bc_ppo.json"
+  # PPO trains the sampling policy: its success is measured too, over several draws of the sampler.
+  for d in $DRAWS; do
+    $VIPER eval --checkpoint "$OUT/bc/best" --name BC --captioner "$CAPTIONER" --split valid_unseen \
+      --max-games $GAMES --sample --sample-seed $d --json > "$OUT/eval_bc_sampled_$d.json"
+    $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO --captioner "$CAPTIONER" --split valid_unseen \
+      --max-games $GAMES --sample --sample-seed $d --json > "$OUT/eval_bc_ppo_sampled_$d.json"
+  done
 } 2>&1
-python3 - "$OUT" <<'PY'
+python3 - "$OUT" $DRAWS <<'PY'
 import json, sys
-out = sys.argv[1]
+out, draws = sys.argv[1], sys.argv[2:]
 rows = {}
 for f in ("eval_baselines.json", "eval_bc.json", "eval_bc_ppo.json"):
     rows.update(json.load(open(f"{out}/{f}"))["rows"])
+for stem, name in (("eval_bc_sampled", "BC"), ("eval_bc_ppo_sampled", "BC+PPO")):
+    runs = [json.load(open(f"{out}/{stem}_{d}.json"))["rows"][name] for d in draws]
+    mean = lambda xs: None if any(x is None for x in xs) else sum(xs) / len(xs)
+    rows[f"{name}, sampled (mean of {len(runs)})"] = {
+        "average_success": mean([r["average_success"] for r in runs]),
+        "per_task": {t: {"success": mean([r["per_task"][t]["success"] for r in runs])} for t in runs[0]["per_task"]}}
 tasks = [("pick_and_place_simple", "Pick"), ("look_at_obj_in_light", "Look"), ("pick_clean_then_place_in_recep", "Clean"),
          ("pick_heat_then_place_in_recep", "Heat"), ("pick_cool_then_place_in_recep", "Cool"), ("pick_two_obj_and_place", "Pick2")]
 fmt = lambda v: "  -  " if v is None else f"{v:5.2f}"
