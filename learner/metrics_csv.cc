@@ -6,8 +6,8 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_split.h"
 #include "common/file_io.h"
+#include "common/status_macros.h"
 
 namespace viper::learner {
 namespace fs = std::filesystem;
@@ -16,22 +16,20 @@ namespace {
 
 size_t Columns(const std::string& line) { return std::count(line.begin(), line.end(), ',') + 1; }
 
-// The old table under the new header, each row padded to the new width.
-absl::Status Widen(const std::string& path, const std::string& text, const std::string& header) {
+// Streams the old table (its header already read from `in`) under the new header, each row
+// padded to the new width; a table of any length, never held in memory whole.
+absl::Status Widen(const std::string& path, std::ifstream& in, const std::string& header) {
   const size_t width = Columns(header);
-  std::string out = absl::StrCat(header, "\n");
-  bool first = true;
-  for (absl::string_view row : absl::StrSplit(text, '\n', absl::SkipEmpty())) {
-    if (first) {
-      first = false;
-      continue;
-    }  // the old header
-    std::string r(row);
-    const size_t have = Columns(r);
-    if (have < width) r.append(width - have, ',');
-    absl::StrAppend(&out, r, "\n");
-  }
-  return WriteFileAtomically(path, out);
+  AtomicFileWriter out(path);
+  VIPER_RETURN_IF_ERROR(out.Open());
+  std::string row = header;
+  do {
+    if (row.empty()) continue;
+    if (const size_t have = Columns(row); have < width) row.append(width - have, ',');
+    row.push_back('\n');
+    VIPER_RETURN_IF_ERROR(out.Write(row.data(), row.size()));
+  } while (std::getline(in, row));
+  return out.Commit();
 }
 
 }  // namespace
@@ -40,31 +38,35 @@ absl::StatusOr<std::ofstream> OpenMetricsCsv(const std::string& path, const std:
                                              std::string* note) {
   if (note) note->clear();
   std::error_code ec;
-  const bool exists = fs::exists(path, ec);
-  if (exists && fs::file_size(path, ec) > 0) {
-    auto text = ReadTextFile(path);
-    if (!text.ok()) return text.status();
-    const std::string old_header = text->substr(0, text->find('\n'));
-    if (old_header != header) {
-      if (absl::StartsWith(header, absl::StrCat(old_header, ","))) {
-        if (absl::Status s = Widen(path, *text, header); !s.ok()) return s;
-        if (note) {
-          *note = absl::StrCat(path, ": header had ", Columns(old_header), " columns, now ",
-                               Columns(header), "; earlier rows padded with empty cells");
-        }
-      } else {
-        std::string kept;
-        for (int n = 1;; ++n) {
-          kept = absl::StrCat(path, ".", n, ".old");
-          if (!fs::exists(kept, ec)) break;
-        }
-        fs::rename(path, kept, ec);
-        if (ec)
-          return absl::InternalError(
-              absl::StrCat("cannot move ", path, " aside to ", kept, ": ", ec.message()));
-        if (note)
-          *note = absl::StrCat(path, ": unknown header \"", old_header, "\"; kept as ", kept,
-                               ", new table started");
+  const auto size = fs::file_size(path, ec);  // an error: no file yet
+  if (!ec && size > 0) {
+    std::ifstream in(path);
+    std::string old_header;
+    if (!std::getline(in, old_header)) {
+      return absl::InternalError(absl::StrCat("cannot read the header of ", path));
+    }
+    if (old_header == header) {
+      // The usual resume: nothing to change.
+    } else if (absl::StartsWith(header, absl::StrCat(old_header, ","))) {
+      VIPER_RETURN_IF_ERROR(Widen(path, in, header));
+      if (note) {
+        *note = absl::StrCat(path, ": header had ", Columns(old_header), " columns, now ",
+                             Columns(header), "; earlier rows padded with empty cells");
+      }
+    } else {
+      std::string kept;
+      for (int n = 1;; ++n) {
+        kept = absl::StrCat(path, ".", n, ".old");
+        if (!fs::exists(kept, ec)) break;
+      }
+      fs::rename(path, kept, ec);
+      if (ec) {
+        return absl::InternalError(
+            absl::StrCat("cannot move ", path, " aside to ", kept, ": ", ec.message()));
+      }
+      if (note) {
+        *note = absl::StrCat(path, ": unknown header \"", old_header, "\"; kept as ", kept,
+                             ", new table started");
       }
     }
   }
