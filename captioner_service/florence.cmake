@@ -1,6 +1,7 @@
 # Florence-2 as the service's Captioner, its image processor, the household-frame dataset and the
 # tiny-captioner trainer (torch + OpenCV + env). Included from the top-level CMakeLists.txt.
 add_library(viper_florence_captioner
+  ${CMAKE_CURRENT_LIST_DIR}/bicubic_resample.cc
   ${CMAKE_CURRENT_LIST_DIR}/caption_dataset.cc
   ${CMAKE_CURRENT_LIST_DIR}/captioner_trainer.cc
   ${CMAKE_CURRENT_LIST_DIR}/florence_captioner.cc

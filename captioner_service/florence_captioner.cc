@@ -41,6 +41,9 @@ absl::StatusOr<std::string> WeightsFingerprint(const std::string& folder) {
   if (files.empty()) return absl::NotFoundError(absl::StrCat("no .safetensors weights in ", folder));
   constexpr uint64_t kWhole = 64ull << 20, kSample = 4ull << 20;
   Sha256 hash;
+  // Captions depend on the pixels the model sees too: a new resampler must not reuse cached
+  // captions of the old (OpenCV's INTER_CUBIC until 2026-12-13).
+  hash.Update("image processor: Pillow bicubic;");
   std::string buffer;
   for (const fs::path& f : files) {
     std::error_code ec;

@@ -5,8 +5,8 @@
 #include <sstream>
 
 #include "absl/strings/str_cat.h"
+#include "captioner_service/bicubic_resample.h"
 #include "nlohmann/json.hpp"
-#include "opencv2/imgproc.hpp"
 
 namespace viper::captioner {
 
@@ -78,12 +78,13 @@ absl::StatusOr<torch::Tensor> PreprocessImages(const std::vector<const Image*>& 
       return absl::InvalidArgumentError(absl::StrCat("image ", i, ": ", img.width, "x", img.height, " with ",
                                                      img.rgb.size(), " bytes is not RGB8"));
     }
-    cv::Mat src(img.height, img.width, CV_8UC3, const_cast<char*>(img.rgb.data()));
-    cv::Mat resized;
-    if (img.width == s && img.height == s) resized = src;
-    else cv::resize(src, resized, cv::Size(s, s), 0, 0, cv::INTER_CUBIC);
+    const auto* src = reinterpret_cast<const uint8_t*>(img.rgb.data());
+    std::vector<uint8_t> resized;
+    if (img.width != s || img.height != s) resized = ResizeBicubicPil(src, img.width, img.height, 3, s, s);
     // HWC uint8 -> CHW float, normalised.
-    auto t = torch::from_blob(resized.data, {s, s, 3}, torch::kUInt8).to(torch::kFloat32).div_(255.0f);
+    auto t = torch::from_blob(resized.empty() ? const_cast<uint8_t*>(src) : resized.data(), {s, s, 3}, torch::kUInt8)
+                 .to(torch::kFloat32)
+                 .div_(255.0f);
     auto mean = torch::tensor({config.mean[0], config.mean[1], config.mean[2]});
     auto stdv = torch::tensor({config.std[0], config.std[1], config.std[2]});
     out[i] = ((t - mean) / stdv).permute({2, 0, 1});

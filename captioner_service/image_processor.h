@@ -1,5 +1,5 @@
-// Florence-2's image processor: resize to the model's square input with bicubic interpolation,
-// no crop, x 1/255, ImageNet mean/std normalisation, channels first.
+// Florence-2's image processor: resize to the model's square input with Pillow's bicubic (as
+// Hugging Face's processor does; antialiased when shrinking, see bicubic_resample.h), no crop, x 1/255, ImageNet mean/std normalisation, channels first.
 #pragma once
 
 #include <vector>

@@ -60,18 +60,20 @@ $VIPER learner audit --run "$RUN"
 stage 10/11 "evaluation on valid_unseen (greedy; then sampled, mean of 3 draws), laid out like the paper's Table 1"
 GAMES=$([ $SMOKE = 1 ] && echo 12 || echo 0)
 DRAWS=$([ $SMOKE = 1 ] && echo 1 || echo "1 2 3")
+# Each eval is one torch thread; two at a time fill the two cores (the stage took 195 s serially).
+EVAL_ARGS=(--captioner "$CAPTIONER" --split valid_unseen --max-games $GAMES --json)
 {
   $VIPER eval --agents expert,random --split valid_unseen --max-games $GAMES --json > "$OUT/eval_baselines.json"
-  $VIPER eval --checkpoint "$OUT/bc/best" --name BC --captioner "$CAPTIONER" --split valid_unseen \
-    --max-games $GAMES --json > "$OUT/eval_bc.json"
-  $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO --captioner "$CAPTIONER" --split valid_unseen \
-    --max-games $GAMES --json > "$OUT/eval_bc_ppo.json"
+  $VIPER eval --checkpoint "$OUT/bc/best" --name BC "${EVAL_ARGS[@]}" > "$OUT/eval_bc.json" & a=$!
+  $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO "${EVAL_ARGS[@]}" > "$OUT/eval_bc_ppo.json" & b=$!
+  wait $a; wait $b  # each wait returns its eval's status, so set -e sees a failure
   # PPO trains the sampling policy: its success is measured too, over several draws of the sampler.
   for d in $DRAWS; do
-    $VIPER eval --checkpoint "$OUT/bc/best" --name BC --captioner "$CAPTIONER" --split valid_unseen \
-      --max-games $GAMES --sample --sample-seed $d --json > "$OUT/eval_bc_sampled_$d.json"
-    $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO --captioner "$CAPTIONER" --split valid_unseen \
-      --max-games $GAMES --sample --sample-seed $d --json > "$OUT/eval_bc_ppo_sampled_$d.json"
+    $VIPER eval --checkpoint "$OUT/bc/best" --name BC "${EVAL_ARGS[@]}" --sample --sample-seed $d \
+      > "$OUT/eval_bc_sampled_$d.json" & a=$!
+    $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO "${EVAL_ARGS[@]}" --sample --sample-seed $d \
+      > "$OUT/eval_bc_ppo_sampled_$d.json" & b=$!
+    wait $a; wait $b
   done
 } 2>&1
 python3 - "$OUT" $DRAWS <<'PY'

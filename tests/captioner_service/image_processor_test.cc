@@ -1,0 +1,97 @@
+#include "captioner_service/image_processor.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdint>
+#include <numeric>
+#include <vector>
+
+#include "captioner_service/bicubic_resample.h"
+
+namespace viper::captioner {
+namespace {
+
+TEST(BicubicResampleTest, ConstantImageStaysConstant) {
+  std::vector<uint8_t> in(37 * 23 * 3, 200);
+  for (auto [w, h] : {std::pair{96, 96}, std::pair{768, 768}, std::pair{5, 40}, std::pair{37, 9}}) {
+    auto out = ResizeBicubicPil(in.data(), 37, 23, 3, w, h);
+    ASSERT_EQ(out.size(), static_cast<size_t>(w) * h * 3);
+    for (uint8_t v : out) ASSERT_EQ(v, 200) << w << "x" << h;
+  }
+}
+
+// Pillow's BICUBIC halving a step edge: the kernel is widened to 8 taps (support 2 x scale 2), so
+// [0, 0, 255, 255] reads weights Keys(-0.25, 0.25, 0.75, 1.25) = .8672, .8672, .2266, -.0703,
+// normalised: 255 x .15625 / 1.890625 = 21.07 -> 21, and 255 - 21.07 -> 234. OpenCV's 4-tap
+// INTER_CUBIC gives 0 and 255 here: the edge's neighbours get no weight.
+TEST(BicubicResampleTest, HalvingAStepEdgeMatchesPillowsWidenedKernel) {
+  const std::vector<uint8_t> row = {0, 0, 255, 255};
+  auto out = ResizeBicubicPil(row.data(), 4, 1, 1, 2, 1);
+  ASSERT_EQ(out.size(), 2u);
+  EXPECT_EQ(out[0], 21);
+  EXPECT_EQ(out[1], 234);
+}
+
+// Enlarging keeps Keys' a = -0.5 at unit width. Doubling [0, 255]: output 1 sits at source 0.75,
+// 0.25 from pixel 0 and 0.75 from pixel 1 -> Keys .8672 and .2266, normalised 255 x .2071 = 52.8
+// -> 53 (202 mirrored); outputs 0 and 3 overshoot (negative lobe) and clip to 0 and 255.
+TEST(BicubicResampleTest, EnlargingUsesKeysCubicAtUnitWidth) {
+  const std::vector<uint8_t> row = {0, 255};
+  auto out = ResizeBicubicPil(row.data(), 2, 1, 1, 4, 1);
+  EXPECT_EQ(out, (std::vector<uint8_t>{0, 53, 202, 255}));
+}
+
+// What the antialiasing is for: a 1-pixel dark line in a 300-pixel frame (a fork's tine) keeps its
+// ink at 96 pixels wherever it falls. OpenCV's INTER_CUBIC gives 0, 253, 13, 0, 237, 47, 0, 209,
+// 87, 0 for x = 100..109: the line vanishes or doubles depending on where it falls.
+TEST(BicubicResampleTest, ThinLinesKeepTheirInkWhenShrinking) {
+  const int in = 300, out = 96;
+  for (int offset = 100; offset < 110; ++offset) {
+    std::vector<uint8_t> img(in * 4, 255);
+    for (int y = 0; y < 4; ++y) img[y * in + offset] = 0;
+    auto small = ResizeBicubicPil(img.data(), in, 4, 1, out, 4);
+    double ink = 0;
+    for (int x = 0; x < out; ++x) ink += 255 - small[x];
+    const double expected = 255.0 * out / in;  // 81.6
+    // Clipping the kernel's negative lobes at white adds ~10 (91 measured).
+    EXPECT_NEAR(ink, expected, 0.2 * expected) << "line at x = " << offset;
+  }
+}
+
+TEST(BicubicResampleTest, RejectsEmptySizes) {
+  const std::vector<uint8_t> px(3, 0);
+  EXPECT_THROW(ResizeBicubicPil(px.data(), 1, 1, 3, 0, 4), std::invalid_argument);
+  EXPECT_THROW(ResizeBicubicPil(px.data(), 0, 1, 3, 4, 4), std::invalid_argument);
+}
+
+TEST(ImageProcessorTest, ResizesNormalisesAndPutsChannelsFirst) {
+  Image img;
+  img.width = 300;
+  img.height = 200;
+  img.rgb.assign(300 * 200 * 3, 0);
+  for (size_t i = 0; i < img.rgb.size(); i += 3) img.rgb[i] = static_cast<char>(255);  // pure red
+  ImageProcessorConfig config;
+  config.size = 96;
+  auto px = PreprocessImages({&img}, config);
+  ASSERT_TRUE(px.ok()) << px.status();
+  ASSERT_EQ(px->sizes(), (std::vector<int64_t>{1, 3, 96, 96}));
+  EXPECT_NEAR((*px)[0][0][10][10].item<float>(), (1.0f - 0.485f) / 0.229f, 1e-5);
+  EXPECT_NEAR((*px)[0][1][10][10].item<float>(), (0.0f - 0.456f) / 0.224f, 1e-5);
+  EXPECT_NEAR((*px)[0][2][95][95].item<float>(), (0.0f - 0.406f) / 0.225f, 1e-5);
+}
+
+TEST(ImageProcessorTest, RejectsAnImageWhoseBytesDoNotMatchItsSize) {
+  Image img;
+  img.width = 10;
+  img.height = 10;
+  img.rgb.assign(10, 0);
+  ImageProcessorConfig config;
+  config.size = 32;
+  auto px = PreprocessImages({&img}, config);
+  ASSERT_FALSE(px.ok());
+  EXPECT_NE(px.status().message().find("not RGB8"), std::string::npos) << px.status();
+}
+
+}  // namespace
+}  // namespace viper::captioner
