@@ -80,6 +80,7 @@ int LearnerBc(const Args& args) {
   p.AddDouble("minutes", 0, "stop starting epochs after this many minutes (0 = no limit)");
   p.AddInt("batch", 16, "decisions per step");
   p.AddDouble("lr", 1e-3, "Adam learning rate");
+  p.AddString("lr-schedule", "constant", "constant, or cosine (50 warm-up steps, then a cosine decay to 0 over --epochs)");
   p.AddString("train-base", "auto", "also train the base weights: yes, no, or auto (yes for a base made by policy init)");
   p.AddInt("eval-games", 60, "valid_seen games per epoch (0 = all)");
   p.AddDouble("lm-weight", -1,
@@ -113,6 +114,9 @@ int LearnerBc(const Args& args) {
   o.minutes = p.GetDouble("minutes");
   o.batch_size = static_cast<int>(p.GetInt("batch"));
   o.learning_rate = p.GetDouble("lr");
+  o.lr_schedule = p.GetString("lr-schedule");
+  if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
+    return Fail(absl::InvalidArgumentError("--lr-schedule must be constant or cosine"));
   const std::string tb = p.GetString("train-base");
   if (tb == "auto") {
     // A base made by `policy init` carries no pretraining: nothing to preserve.

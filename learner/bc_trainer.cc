@@ -1,6 +1,8 @@
 #include "learner/bc_trainer.h"
 
+#include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <map>
 
@@ -86,8 +88,19 @@ absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& polic
   return std::make_pair(nll / steps.size(), hits / steps.size());
 }
 
+double BcLearningRate(const BcOptions& o, int64_t step, int64_t total_steps) {
+  if (o.lr_schedule != "cosine") return o.learning_rate;
+  constexpr int64_t kWarmup = 50;
+  const double warm = std::min(1.0, static_cast<double>(step + 1) / kWarmup);
+  const double frac = std::clamp(static_cast<double>(step) / std::max<int64_t>(1, total_steps), 0.0, 1.0);
+  return o.learning_rate * warm * 0.5 * (1.0 + std::cos(M_PI * frac));
+}
+
 absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demonstrations& demos,
                                                const BcOptions& o) {
+  if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
+    return absl::InvalidArgumentError("BC learning-rate schedule must be constant or cosine, not \"" +
+                                      o.lr_schedule + "\"");
   auto say = [&](const std::string& s) {
     if (o.progress) o.progress(s);
   };
@@ -107,6 +120,10 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
   std::vector<size_t> order(demos.steps.size());
   for (size_t i = 0; i < order.size(); ++i) order[i] = i;
 
+  const int64_t steps_per_epoch =
+      (static_cast<int64_t>(order.size()) + o.batch_size - 1) / std::max(1, o.batch_size);
+  const int64_t total_steps = steps_per_epoch * o.epochs;
+  int64_t step = 0;
   BcResult result;
   result.best_dir = (std::filesystem::path(o.out_dir) / "best").string();
   nlohmann::json log = nlohmann::json::array();
@@ -126,6 +143,8 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
         lm_sum += r.lm_nll.item<double>() * batch.size();
         loss = loss + o.lm_weight * r.lm_nll;
       }
+      static_cast<torch::optim::AdamOptions&>(opt.param_groups()[0].options())
+          .lr(BcLearningRate(o, step++, total_steps));
       opt.zero_grad();
       loss.backward();
       torch::nn::utils::clip_grad_norm_(params, 1.0);

@@ -21,6 +21,9 @@ struct BcOptions {
   double minutes = 0;  // > 0: stop starting epochs after this many minutes
   int batch_size = 16;
   double learning_rate = 1e-3;
+  // "constant", or "cosine": 50 steps of linear warm-up, then a cosine decay to 0 over `epochs`
+  // (a run cut short by `minutes` stops partway down).
+  std::string lr_schedule = "constant";
   // Also train the base weights: only for the embedded random base, which has no pretraining to
   // keep. With a real checkpoint BC trains LoRA + value head as the paper does.
   bool train_base = false;
@@ -41,6 +44,9 @@ struct BcResult {
   std::vector<double> epoch_loss, epoch_accuracy, epoch_success;
   std::string best_dir;
 };
+
+// The learning rate of step `step` (0-based) of `total_steps` under options.lr_schedule.
+double BcLearningRate(const BcOptions& options, int64_t step, int64_t total_steps);
 
 absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demonstrations& demos,
                                                const BcOptions& options);

@@ -11,6 +11,7 @@ viper_test(checkpoint_test SRCS checkpoint_test.cc LIBS ${VIPER_TRAINING_TEST_LI
 viper_test(run_config_test SRCS run_config_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(metrics_csv_test SRCS metrics_csv_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(demonstrations_test SRCS demonstrations_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
+viper_test(bc_trainer_test SRCS bc_trainer_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 
 # Real processes on loopback: kill -9 an actor and the learner, resume, audit the ledger.
 add_test(NAME fault_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/fault_test.sh $<TARGET_FILE:viper>
