@@ -27,7 +27,6 @@ void AddFrame(const env::Frame& frame, int grid, absl::flat_hash_set<std::string
   ex.description = frame.description;
   for (const auto& e : frame.entities) {
     if (e.kind == env::EntityKind::kObject || e.kind == env::EntityKind::kHeldObject) ex.visible_objects.insert(e.type);
-    if (e.kind == env::EntityKind::kObject) ++ex.object_counts[e.type];
   }
   if (grid > 0 && !frame.labels.empty()) {
     // Pixel label -> region of its entity's type (instances of one type share a region).

@@ -2,7 +2,6 @@
 // scoring captioners, and the object-mention metric that scores a caption against the frame.
 #pragma once
 
-#include <map>
 #include <set>
 #include <string>
 #include <vector>
@@ -25,7 +24,6 @@ struct CaptionExample {
   Image image;
   std::string description;                // the renderer's ground truth
   std::set<std::string> visible_objects;  // natural object types visible in the frame
-  std::map<std::string, int> object_counts;  // instances of each visible type, held one excluded
   std::vector<TypeRegion> regions;        // only when FrameCollectionOptions::region_grid > 0
 };
 

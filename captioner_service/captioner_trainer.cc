@@ -181,13 +181,6 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     }
   }
   auto presence = torch::cat({global, cell_targets(grid)}, 1);
-  constexpr int64_t kCountClasses = 4;  // 0, 1, 2, 3+
-  auto counts = torch::zeros({N, k}, torch::kInt64);
-  for (int64_t i = 0; i < N; ++i) {
-    for (const auto& [type, n] : (*frames)[i].object_counts) {
-      counts[i][type_index.at(type)] = std::min<int64_t>(n, kCountClasses - 1);
-    }
-  }
   std::vector<torch::Tensor> stage_presence;  // stages first_stage..2
   std::vector<torch::nn::Linear> stage_heads;
   for (int st = first_stage; st < 3; ++st) {
@@ -204,7 +197,6 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                         "image-blind presence loss %.3f", k, grid, grid, len_sum / N, max_len, prior_bce));
   }
   torch::nn::Linear aux_head(torch::nn::LinearOptions(config.text.d_model, presence.size(2)));
-  torch::nn::Linear count_head(torch::nn::LinearOptions(config.text.d_model, k * kCountClasses));
   auto prompt = std::vector<int64_t>();
   for (int32_t id : (*tokenizer)->Encode(FlorenceTaskPrompts().at("<DETAILED_CAPTION>"), true)) prompt.push_back(id);
   auto prompt_t = torch::tensor(prompt, torch::kInt64).unsqueeze(0);
@@ -231,12 +223,6 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       vision_params.push_back(p);
     }
   }
-  if (o.count_weight > 0) {
-    for (auto& p : count_head->parameters()) {
-      params.push_back(p);
-      vision_params.push_back(p);
-    }
-  }
   say(absl::StrFormat("captioner: %d text and %d vision-side parameters", [&] {
     int64_t n = 0; for (auto& p : text_params) n += p.numel(); return n; }(), [&] {
     int64_t n = 0; for (auto& p : vision_params) n += p.numel(); return n; }()));
@@ -249,7 +235,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   Rng rng(o.seed);
   const double budget_s = o.minutes * 60.0;
   const double train_start = elapsed();
-  double ema = 0, aux_ema = 0, count_ema = 0;
+  double ema = 0, aux_ema = 0;
   double t_vision = 0, t_forward = 0, t_backward = 0;  // seconds: vision forward, whole forward, backward + step
   int step = 0;
   for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
@@ -292,18 +278,6 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       aux_l = aux.item<double>();
       loss = loss + o.aux_weight * aux;
     }
-    double count_l = 0;
-    if (o.count_weight > 0) {
-      // Token 0 is the image tokens' spatial mean: the whole frame. Summed over types, like the
-      // presence loss.
-      auto count_logits = count_head(image_tokens.select(1, 0)).view({-1, kCountClasses});
-      auto count_loss = torch::nn::functional::cross_entropy(
-                            count_logits, counts.index_select(0, index).view({-1}),
-                            torch::nn::functional::CrossEntropyFuncOptions().reduction(torch::kSum)) /
-                        static_cast<double>(o.batch_size);
-      count_l = count_loss.item<double>();
-      loss = loss + o.count_weight * count_loss;
-    }
     // Linear warm-up, constant, then cosine decay over the last quarter of the time budget (an
     // early decay stalls the model before it learns to read the image).
     const double frac = std::min(1.0, std::max((elapsed() - train_start) / budget_s,
@@ -322,10 +296,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     const double l = caption_loss.item<double>();
     ema = step == 0 ? l : 0.95 * ema + 0.05 * l;
     aux_ema = step == 0 ? aux_l : 0.95 * aux_ema + 0.05 * aux_l;
-    count_ema = step == 0 ? count_l : 0.95 * count_ema + 0.05 * count_l;
     if (step % 50 == 0) {
-      say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  count %.3f  lr %.2g  %.1f steps/s  %.0f s  "
-                          "(ms/step: vision fwd %.0f, fwd %.0f, bwd+step %.0f)", step, ema, aux_ema, count_ema, lr,
+      say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  lr %.2g  %.1f steps/s  %.0f s  "
+                          "(ms/step: vision fwd %.0f, fwd %.0f, bwd+step %.0f)", step, ema, aux_ema, lr,
                           (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(),
                           1e3 * t_vision / (step + 1), 1e3 * t_forward / (step + 1), 1e3 * t_backward / (step + 1)));
     }
@@ -337,7 +310,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   nlohmann::json info = {{"trained_by", "viper captioner train"}, {"frames", N}, {"steps", step},
                          {"final_loss_ema", ema}, {"seconds", elapsed()}, {"image_size", o.image_size},
                          {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate},
-                         {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema}, {"count_weight", o.count_weight}, {"final_count_loss_ema", count_ema},
+                         {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
                          {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
                          {"vision_strides", o.vision_strides}, {"window_size", o.window_size}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";

@@ -32,12 +32,11 @@ struct CaptionerTrainOptions {
   double aux_weight = 1.0;
   // The presence loss is dense (per grid cell, from the renderer's entity masks) on the image
   // tokens and on the raw features of DaViT stages aux_first_stage..2 (3 = image tokens only).
-  int aux_first_stage = 3;
-  // Weight of the auxiliary count loss: for every object type, a 4-way softmax (0, 1, 2, 3+
-  // instances on view) from the mean image token. Duplicates were the commonest error ("a
-  // baseball bat and a tennis racket" for "two baseball bats"). Training-only, like the presence
-  // head.
-  double count_weight = 0.0;  // 1 (stages 1 and 2 too) did far worse
+  int aux_first_stage = 3;  // 1 (stages 1 and 2 too) did far worse
+  // Not kept: an instance-count head (0/1/2/3+ of each type, from the mean token) against the
+  // commonest error ("a baseball bat and a tennis racket" for "two baseball bats"): with 4,2,2,1
+  // strides, weight 1 slowed the caption loss (0.42 vs 0.26 at step 2,250), weight 0.2 ended at
+  // P/R 0.76 / 0.74 against 0.84 / 0.83 without it.
   // DaViT stage widths (last = projector input) and blocks per stage. Stage 0 without blocks: its
   // blocks at stride 4 took most of the step time; a wider stage-0 conv costs little.
   std::vector<int64_t> vision_dims = {32, 32, 64, 128};

@@ -80,7 +80,7 @@ int LearnerBc(const Args& args) {
   p.AddDouble("minutes", 0, "stop starting epochs after this many minutes (0 = no limit)");
   p.AddInt("batch", 16, "decisions per step");
   p.AddDouble("lr", 1e-3, "Adam learning rate");
-  p.AddString("lr-schedule", "constant", "constant, or cosine (50 warm-up steps, then a cosine decay to 0 over --epochs)");
+  p.AddString("lr-schedule", "cosine", "cosine (50 warm-up steps, then a cosine decay to 0 over --epochs) or constant");
   p.AddString("train-base", "auto", "also train the base weights: yes, no, or auto (yes for a base made by policy init)");
   p.AddInt("eval-games", 60, "valid_seen games per epoch (0 = all)");
   p.AddDouble("lm-weight", -1,

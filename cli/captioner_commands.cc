@@ -1,4 +1,3 @@
-#include <cmath>
 #include <chrono>
 #include <iostream>
 
@@ -49,7 +48,6 @@ int CaptionerTrain(const Args& args) {
   p.AddInt("image-size", d.image_size, "model input size");
   p.AddInt("seed", static_cast<int64_t>(d.seed), "initialisation seed");
   p.AddDouble("aux-weight", d.aux_weight, "weight of the auxiliary object-presence loss (0 = off)");
-  p.AddDouble("count-weight", d.count_weight, "weight of the auxiliary instance-count loss (0 = off)");
   p.AddInt("aux-first-stage", d.aux_first_stage, "also supervise presence on DaViT stages from this one (1-3; 3 = image tokens only)");
   p.AddString("vision-dims", absl::StrJoin(d.vision_dims, ","), "DaViT stage widths, comma-separated (four stages)");
   p.AddString("vision-depths", absl::StrJoin(d.vision_depths, ","), "DaViT blocks per stage, comma-separated (0 = just the patch embedding)");
@@ -70,9 +68,6 @@ int CaptionerTrain(const Args& args) {
   o.image_size = static_cast<int>(p.GetInt("image-size"));
   o.seed = static_cast<uint64_t>(p.GetInt("seed"));
   o.aux_weight = p.GetDouble("aux-weight");
-  o.count_weight = p.GetDouble("count-weight");
-  if (!std::isfinite(o.count_weight) || o.count_weight < 0)
-    return Fail(absl::InvalidArgumentError("--count-weight must be a finite number >= 0"));
   o.vision_lr_scale = p.GetDouble("vision-lr-scale");
   o.aux_first_stage = static_cast<int>(p.GetInt("aux-first-stage"));
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));

@@ -8,14 +8,15 @@ namespace {
 TEST(BcLearningRateTest, ConstantIsTheConfiguredRate) {
   BcOptions o;
   o.learning_rate = 3e-3;
+  o.lr_schedule = "constant";
   EXPECT_DOUBLE_EQ(BcLearningRate(o, 0, 1000), 3e-3);
   EXPECT_DOUBLE_EQ(BcLearningRate(o, 999, 1000), 3e-3);
 }
 
-TEST(BcLearningRateTest, CosineWarmsUpThenDecaysToZero) {
+TEST(BcLearningRateTest, CosineIsTheDefaultAndWarmsUpThenDecaysToZero) {
   BcOptions o;
+  EXPECT_EQ(o.lr_schedule, "cosine");
   o.learning_rate = 2e-3;
-  o.lr_schedule = "cosine";
   const int64_t total = 1000;
   EXPECT_NEAR(BcLearningRate(o, 0, total), 2e-3 / 50, 1e-9);  // first warm-up step
   EXPECT_NEAR(BcLearningRate(o, 49, total), 2e-3 * 0.5 * (1 + std::cos(M_PI * 0.049)), 1e-9);
