@@ -37,7 +37,7 @@ stage 5/11 "captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
 if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then
   echo "using the captioner trained earlier ($CAPTIONER/training_info.json)"
 else
-  # Nothing else runs during this stage, so both cores: 4,861 steps in 9 min instead of 3,646
+  # Nothing else runs during this stage, so both cores: ~4,300-4,900 steps in 9 min instead of 3,646
   # (valid_unseen object-mention P/R 0.79/0.80 instead of 0.77/0.77).
   $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES --games $CAPTION_GAMES --threads 2
 fi
