@@ -71,6 +71,9 @@ absl::StatusOr<torch::Tensor> PreprocessImages(const std::vector<const Image*>& 
                                                const ImageProcessorConfig& config) {
   const int s = config.size;
   auto out = torch::empty({static_cast<int64_t>(images.size()), 3, s, s}, torch::kFloat32);
+  // Built once per batch, not per image: this runs for every frame the service captions.
+  const auto mean = torch::tensor({config.mean[0], config.mean[1], config.mean[2]});
+  const auto stdv = torch::tensor({config.std[0], config.std[1], config.std[2]});
   for (size_t i = 0; i < images.size(); ++i) {
     const Image& img = *images[i];
     if (img.width <= 0 || img.height <= 0 ||
@@ -85,8 +88,6 @@ absl::StatusOr<torch::Tensor> PreprocessImages(const std::vector<const Image*>& 
     auto t = torch::from_blob(resized.empty() ? const_cast<uint8_t*>(src) : resized.data(), {s, s, 3}, torch::kUInt8)
                  .to(torch::kFloat32)
                  .div_(255.0f);
-    auto mean = torch::tensor({config.mean[0], config.mean[1], config.mean[2]});
-    auto stdv = torch::tensor({config.std[0], config.std[1], config.std[2]});
     out[i] = ((t - mean) / stdv).permute({2, 0, 1});
   }
   return out;
