@@ -79,7 +79,7 @@ absl::StatusOr<models::ScoringOutput> Policy::Score(const std::vector<Decision>&
     VIPER_ASSIGN_OR_RETURN(auto r, Tokenise(d));
     batch.push_back(std::move(r));
   }
-  return scorer_->Score(batch, models::ScoringMode::kShared);
+  return scorer_->Score(batch, models::ScoringMode::kTrie);
 }
 
 absl::Status Policy::SaveAdapter(const std::string& dir) const {

@@ -21,18 +21,24 @@ namespace viper::cli {
 namespace {
 
 void AddPerceptionFlags(ArgParser& p) {
-  p.AddString("perception", "caption", "what the policy reads: caption, text_oracle or ground_truth");
-  p.AddString("captioner", "runs/captioner", "captioner folder (Hugging Face Florence-2 layout) for --perception caption");
+  p.AddString("perception", "caption",
+              "what the policy reads: caption, text_oracle or ground_truth");
+  p.AddString("captioner", "runs/captioner",
+              "captioner folder (Hugging Face Florence-2 layout) for --perception caption");
 }
 
 // The describer for --perception; `captioner` keeps the loaded model alive.
 absl::StatusOr<std::unique_ptr<agent::Describer>> DescriberFromFlags(
     const ArgParser& p, std::unique_ptr<captioner::FlorenceCaptioner>* captioner) {
-  VIPER_ASSIGN_OR_RETURN(learner::Perception perception, learner::ParsePerception(p.GetString("perception")));
+  VIPER_ASSIGN_OR_RETURN(learner::Perception perception,
+                         learner::ParsePerception(p.GetString("perception")));
   switch (perception) {
-    case learner::Perception::kTextOracle: return agent::MakeTextOracleDescriber();
-    case learner::Perception::kGroundTruth: return agent::MakeGroundTruthDescriber();
-    case learner::Perception::kCaption: break;
+    case learner::Perception::kTextOracle:
+      return agent::MakeTextOracleDescriber();
+    case learner::Perception::kGroundTruth:
+      return agent::MakeGroundTruthDescriber();
+    case learner::Perception::kCaption:
+      break;
   }
   VIPER_ASSIGN_OR_RETURN(*captioner, captioner::FlorenceCaptioner::Load(p.GetString("captioner")));
   return agent::MakeCaptionerDescriber(captioner->get(), captioner::CaptionSettings());
@@ -43,8 +49,10 @@ void Print(const std::string& line) { std::cout << line << std::endl; }
 }  // namespace
 
 int PolicyInit(const Args& args) {
-  ArgParser p("policy init", "Creates the embedded policy: a tiny Llama with a WordLevel tokenizer.json built from "
-                             "the household environment's texts, randomly initialised, as a Hugging Face folder.");
+  ArgParser p(
+      "policy init",
+      "Creates the embedded policy: a tiny Llama with a WordLevel tokenizer.json built from "
+      "the household environment's texts, randomly initialised, as a Hugging Face folder.");
   p.AddRequired("out", "folder to write");
   p.AddInt("vocab-games", 400, "train games whose texts form the vocabulary");
   p.AddInt("hidden", 128, "hidden size");
@@ -52,26 +60,30 @@ int PolicyInit(const Args& args) {
   p.AddInt("heads", 4, "attention heads");
   p.AddInt("kv-heads", 2, "key/value heads");
   p.AddInt("ffn", 384, "MLP width");
-  p.AddString("tie-embeddings", "yes",
-              "yes: the output layer shares the input embeddings (as Llama-3.2-1B does), so copying a word "
-              "from the prompt into an action needs no per-word output weights; no: separate lm_head");
+  p.AddString(
+      "tie-embeddings", "yes",
+      "yes: the output layer shares the input embeddings (as Llama-3.2-1B does), so copying a word "
+      "from the prompt into an action needs no per-word output weights; no: separate lm_head");
   p.AddInt("seed", 1, "initialisation seed");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   const std::string tie = p.GetString("tie-embeddings");
-  if (tie != "yes" && tie != "no") return Fail(absl::InvalidArgumentError("--tie-embeddings must be yes or no"));
+  if (tie != "yes" && tie != "no")
+    return Fail(absl::InvalidArgumentError("--tie-embeddings must be yes or no"));
   const auto words = agent::HouseholdVocabulary(static_cast<int>(p.GetInt("vocab-games")));
-  agent::TinyPolicyShape shape{p.GetInt("hidden"), p.GetInt("layers"), p.GetInt("heads"), p.GetInt("kv-heads"),
-                               p.GetInt("ffn"), tie == "yes"};
-  if (auto s = agent::CreateTinyPolicy(p.GetString("out"), words, shape, p.GetInt("seed")); !s.ok()) return Fail(s);
-  Print(absl::StrFormat("policy: %d words + 4 specials, hidden %d x %d layers, written to %s", words.size(),
-                        shape.hidden_size, shape.num_layers, p.GetString("out")));
+  agent::TinyPolicyShape shape{p.GetInt("hidden"),   p.GetInt("layers"), p.GetInt("heads"),
+                               p.GetInt("kv-heads"), p.GetInt("ffn"),    tie == "yes"};
+  if (auto s = agent::CreateTinyPolicy(p.GetString("out"), words, shape, p.GetInt("seed")); !s.ok())
+    return Fail(s);
+  Print(absl::StrFormat("policy: %d words + 4 specials, hidden %d x %d layers, written to %s",
+                        words.size(), shape.hidden_size, shape.num_layers, p.GetString("out")));
   return 0;
 }
 
 int LearnerBc(const Args& args) {
-  ArgParser p("learner bc", "Behavioural cloning of the policy on expert demonstrations (viper expert --out); "
-                            "evaluates valid_seen after every epoch and keeps the best epoch in OUT/best.");
+  ArgParser p("learner bc",
+              "Behavioural cloning of the policy on expert demonstrations (viper expert --out); "
+              "evaluates valid_seen after every epoch and keeps the best epoch in OUT/best.");
   p.AddRequired("policy", "base policy folder (viper policy init, or a Hugging Face checkpoint)");
   p.AddRequired("demos", "demonstrations folder");
   p.AddRequired("out", "output folder");
@@ -79,12 +91,18 @@ int LearnerBc(const Args& args) {
   p.AddInt("epochs", 8, "epochs");
   p.AddDouble("minutes", 0, "stop starting epochs after this many minutes (0 = no limit)");
   p.AddInt("batch", 16, "decisions per step");
+  p.AddInt("length-group", 32,
+           "sort each window of this many batches by padded shape before cutting it into batches "
+           "(0 = off)");
   p.AddDouble("lr", 1e-3, "Adam learning rate");
-  p.AddString("lr-schedule", "cosine", "cosine (50 warm-up steps, then a cosine decay to 0 over --epochs) or constant");
-  p.AddString("train-base", "auto", "also train the base weights: yes, no, or auto (yes for a base made by policy init)");
+  p.AddString("lr-schedule", "cosine",
+              "cosine (50 warm-up steps, then a cosine decay to 0 over --epochs) or constant");
+  p.AddString("train-base", "auto",
+              "also train the base weights: yes, no, or auto (yes for a base made by policy init)");
   p.AddInt("eval-games", 60, "valid_seen games per epoch (0 = all)");
   p.AddDouble("lm-weight", -1,
-              "weight of the next-token loss on prompts + expert actions (-1: 1 when the base is trained, else 0)");
+              "weight of the next-token loss on prompts + expert actions (-1: 1 when the base is "
+              "trained, else 0)");
   AddThreadsFlag(p);
   AddEnvFlags(p);
   int code = 0;
@@ -105,8 +123,9 @@ int LearnerBc(const Args& args) {
   dopt.progress = Print;
   auto demos = learner::LoadDemonstrations(dopt);
   if (!demos.ok()) return Fail(demos.status());
-  Print(absl::StrFormat("bc: %d decisions from %d successful demonstrations (%d frames captioned now)",
-                        demos->steps.size(), demos->episodes, demos->captioned_frames));
+  Print(absl::StrFormat(
+      "bc: %d decisions from %d successful demonstrations (%d frames captioned now)",
+      demos->steps.size(), demos->episodes, demos->captioned_frames));
 
   learner::BcOptions o;
   o.out_dir = p.GetString("out");
@@ -114,14 +133,14 @@ int LearnerBc(const Args& args) {
   o.minutes = p.GetDouble("minutes");
   o.batch_size = static_cast<int>(p.GetInt("batch"));
   o.learning_rate = p.GetDouble("lr");
-  o.lr_schedule = p.GetString("lr-schedule");
-  if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
-    return Fail(absl::InvalidArgumentError("--lr-schedule must be constant or cosine"));
+  o.lr_schedule = p.GetString("lr-schedule");  // TrainBehaviourCloning refuses an unknown one
+  o.length_group_batches = static_cast<int>(p.GetInt("length-group"));
   const std::string tb = p.GetString("train-base");
   if (tb == "auto") {
     // A base made by `policy init` carries no pretraining: nothing to preserve.
-    o.train_base = std::filesystem::exists(std::filesystem::path(p.GetString("policy")) / "tokenizer.json") &&
-                   (*policy)->model().config().hidden_size <= 512;
+    o.train_base =
+        std::filesystem::exists(std::filesystem::path(p.GetString("policy")) / "tokenizer.json") &&
+        (*policy)->model().config().hidden_size <= 512;
   } else if (tb == "yes" || tb == "no") {
     o.train_base = tb == "yes";
   } else {
@@ -130,32 +149,38 @@ int LearnerBc(const Args& args) {
   o.lm_weight = p.GetDouble("lm-weight");
   if (o.lm_weight == -1) o.lm_weight = o.train_base ? 1.0 : 0.0;
   if (!std::isfinite(o.lm_weight) || o.lm_weight < 0)
-    return Fail(absl::InvalidArgumentError("--lm-weight must be a finite number >= 0 (or -1 for auto)"));
+    return Fail(
+        absl::InvalidArgumentError("--lm-weight must be a finite number >= 0 (or -1 for auto)"));
   o.eval_games = static_cast<int>(p.GetInt("eval-games"));
   o.eval_describer = describer->get();
   o.env = *env_options;
   o.progress = Print;
   auto result = learner::TrainBehaviourCloning(policy->get(), *demos, o);
   if (!result.ok()) return Fail(result.status());
-  Print(absl::StrFormat("bc: best epoch %d, valid_seen success %.3f, saved to %s", result->best_epoch,
-                        result->best_success, result->best_dir));
+  Print(absl::StrFormat("bc: best epoch %d, valid_seen success %.3f, saved to %s",
+                        result->best_epoch, result->best_success, result->best_dir));
   return 0;
 }
 
 int Eval(const Args& args) {
-  ArgParser p("eval", "Success rate and mean length of successful episodes per task type and on average, laid out "
-                      "like the paper's Table 1, for a policy checkpoint and baselines.");
-  p.AddString("checkpoint", "", "policy checkpoint folder (adapter + value head, and the base or its path)");
+  ArgParser p(
+      "eval",
+      "Success rate and mean length of successful episodes per task type and on average, laid out "
+      "like the paper's Table 1, for a policy checkpoint and baselines.");
+  p.AddString("checkpoint", "",
+              "policy checkpoint folder (adapter + value head, and the base or its path)");
   p.AddString("base", "", "base policy folder, overriding the one the checkpoint names");
   p.AddString("split", "valid_unseen", "train, valid_seen or valid_unseen");
-  p.AddString("agents", "policy", "comma-separated rows: policy, expert, random, oracle (the checkpoint reading the "
-                                  "env's text instead of captions)");
+  p.AddString("agents", "policy",
+              "comma-separated rows: policy, expert, random, oracle (the checkpoint reading the "
+              "env's text instead of captions)");
   p.AddString("name", "policy", "row name of the checkpoint");
   AddPerceptionFlags(p);
   p.AddInt("max-games", 0, "first N games of the split (0 = all)");
   p.AddInt("envs", 8, "environments played at once");
   p.AddBool("sample", "sample actions instead of greedy");
-  p.AddInt("sample-seed", -1, "seed of --sample's draws (-1: the game seed), to average over several");
+  p.AddInt("sample-seed", -1,
+           "seed of --sample's draws (-1: the game seed), to average over several");
   AddThreadsFlag(p);
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
@@ -166,9 +191,11 @@ int Eval(const Args& args) {
   if (!env_options.ok()) return Fail(env_options.status());
   auto split = env::ParseSplit(p.GetString("split"));
   if (!split.ok()) return Fail(split.status());
-  if (p.GetInt("sample-seed") < -1) return Fail(absl::InvalidArgumentError("--sample-seed must be -1 or >= 0"));
-  const uint64_t sample_seed =
-      p.GetInt("sample-seed") < 0 ? env_options->seed : static_cast<uint64_t>(p.GetInt("sample-seed"));
+  if (p.GetInt("sample-seed") < -1)
+    return Fail(absl::InvalidArgumentError("--sample-seed must be -1 or >= 0"));
+  const uint64_t sample_seed = p.GetInt("sample-seed") < 0
+                                   ? env_options->seed
+                                   : static_cast<uint64_t>(p.GetInt("sample-seed"));
   agent::EvaluationOptions eo;
   eo.split = *split;
   eo.max_games = static_cast<int>(p.GetInt("max-games"));
@@ -180,11 +207,14 @@ int Eval(const Args& args) {
   std::unique_ptr<agent::Policy> policy;
   auto need_policy = [&]() -> absl::Status {
     if (policy) return absl::OkStatus();
-    if (p.GetString("checkpoint").empty()) return absl::InvalidArgumentError("--checkpoint is required for this agent");
-    VIPER_ASSIGN_OR_RETURN(policy, agent::LoadPolicyCheckpoint(p.GetString("checkpoint"), p.GetString("base")));
+    if (p.GetString("checkpoint").empty())
+      return absl::InvalidArgumentError("--checkpoint is required for this agent");
+    VIPER_ASSIGN_OR_RETURN(
+        policy, agent::LoadPolicyCheckpoint(p.GetString("checkpoint"), p.GetString("base")));
     return absl::OkStatus();
   };
-  for (absl::string_view agent_name : absl::StrSplit(p.GetString("agents"), ',', absl::SkipEmpty())) {
+  for (absl::string_view agent_name :
+       absl::StrSplit(p.GetString("agents"), ',', absl::SkipEmpty())) {
     absl::StatusOr<agent::SuccessTable> table;
     std::string row(agent_name);
     if (agent_name == "expert") {
@@ -197,15 +227,16 @@ int Eval(const Args& args) {
       if (auto s = need_policy(); !s.ok()) return Fail(s);
       std::unique_ptr<captioner::FlorenceCaptioner> cap;
       absl::StatusOr<std::unique_ptr<agent::Describer>> describer =
-          agent_name == "oracle" ? absl::StatusOr<std::unique_ptr<agent::Describer>>(agent::MakeTextOracleDescriber())
-                                 : DescriberFromFlags(p, &cap);
+          agent_name == "oracle"
+              ? absl::StatusOr<std::unique_ptr<agent::Describer>>(agent::MakeTextOracleDescriber())
+              : DescriberFromFlags(p, &cap);
       if (!describer.ok()) return Fail(describer.status());
       agent::PolicyChooser chooser(policy.get(), !p.GetBool("sample"), sample_seed);
       table = agent::Evaluate(eo, describer->get(), &chooser);
       row = agent_name == "oracle" ? p.GetString("name") + " (text oracle)" : p.GetString("name");
     } else {
-      return Fail(absl::InvalidArgumentError(absl::StrCat("unknown agent \"", agent_name,
-                                                          "\" (expected policy, expert, random or oracle)")));
+      return Fail(absl::InvalidArgumentError(absl::StrCat(
+          "unknown agent \"", agent_name, "\" (expected policy, expert, random or oracle)")));
     }
     if (!table.ok()) return Fail(table.status());
     rows.push_back({row, *table});

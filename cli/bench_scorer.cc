@@ -15,14 +15,21 @@ using nlohmann::json;
 
 int BenchScorer(const Args& args) {
   ArgParser p("bench scorer",
-              "Action scoring on an ALFWorld-shaped workload (envs x prompt tokens x candidates x candidate tokens): "
-              "time per step with the shared-prefix scorer vs scoring every prompt+candidate on its own, their ratio, "
-              "tokens/s and peak RSS. Random weights; --shape builds published model shapes (for GPU machines).");
+              "Action scoring on an ALFWorld-shaped workload (envs x prompt tokens x candidates x "
+              "candidate tokens): "
+              "time per step with the shared-prefix scorer vs scoring every prompt+candidate on "
+              "its own, their ratio, "
+              "tokens/s and peak RSS. Random weights; --shape builds published model shapes (for "
+              "GPU machines).");
   p.AddString("shape", "bench", "bench (hidden 512, 8 layers) | llama-3.2-1b | mistral-7b");
   p.AddInt("envs", 8, "prompts per step");
   p.AddInt("prompt-tokens", 250, "mean prompt length");
   p.AddInt("candidates", 30, "candidates per prompt");
   p.AddInt("candidate-tokens", 8, "mean candidate length");
+  p.AddInt(
+      "prefix-groups", 6,
+      "candidates fall into this many groups that share all but their last 2 tokens, as ALFWorld's "
+      "\"go to cabinet 1..6\" do (0 = independent random candidates)");
   p.AddInt("repeats", 1, "timed steps per mode (after one warm-up)");
   p.AddInt("threads", 0, "torch intra-op threads (0 = default)");
   p.AddBool("skip-naive", "time only the shared scorer");
@@ -44,17 +51,24 @@ int BenchScorer(const Args& args) {
     return Fail(absl::InvalidArgumentError(absl::StrCat("unknown --shape '", shape, "'")));
   }
   torch::ScalarType dtype;
-  if (p.GetString("dtype") == "float32") dtype = torch::kFloat32;
-  else if (p.GetString("dtype") == "bfloat16") dtype = torch::kBFloat16;
-  else if (p.GetString("dtype") == "float16") dtype = torch::kFloat16;
-  else return Fail(absl::InvalidArgumentError(absl::StrCat("unknown --dtype '", p.GetString("dtype"), "'")));
+  if (p.GetString("dtype") == "float32")
+    dtype = torch::kFloat32;
+  else if (p.GetString("dtype") == "bfloat16")
+    dtype = torch::kBFloat16;
+  else if (p.GetString("dtype") == "float16")
+    dtype = torch::kFloat16;
+  else
+    return Fail(
+        absl::InvalidArgumentError(absl::StrCat("unknown --dtype '", p.GetString("dtype"), "'")));
   if (p.GetString("device") != "cpu" && p.GetString("device") != "cuda") {
     return Fail(absl::InvalidArgumentError("--device must be cpu or cuda"));
   }
   if (p.GetString("device") == "cuda" && !torch::cuda::is_available()) {
-    return Fail(absl::FailedPreconditionError("--device cuda: this libtorch has no CUDA device available"));
+    return Fail(
+        absl::FailedPreconditionError("--device cuda: this libtorch has no CUDA device available"));
   }
-  const torch::Device device = p.GetString("device") == "cuda" ? torch::Device(torch::kCUDA) : torch::Device(torch::kCPU);
+  const torch::Device device =
+      p.GetString("device") == "cuda" ? torch::Device(torch::kCUDA) : torch::Device(torch::kCPU);
   int64_t params = 0;
   for (const auto& [name, s] : models::LlamaTensorShapes(config)) {
     int64_t n = 1;
@@ -63,15 +77,22 @@ int BenchScorer(const Args& args) {
   }
   const double weights_mib = params * 4.0 / (1 << 20);  // built in float32 before conversion
   if (device.is_cpu() && weights_mib * 1.2 > AvailableMemoryMiB()) {
-    return Fail(absl::ResourceExhaustedError(absl::StrFormat(
-        "--shape %s needs ~%.0f MiB for random float32 weights, %.0f MiB available; run it on a GPU machine",
-        shape, weights_mib, AvailableMemoryMiB())));
+    return Fail(absl::ResourceExhaustedError(
+        absl::StrFormat("--shape %s needs ~%.0f MiB for random float32 weights, %.0f MiB "
+                        "available; run it on a GPU machine",
+                        shape, weights_mib, AvailableMemoryMiB())));
   }
   if (p.GetInt("threads") > 0) torch::set_num_threads(static_cast<int>(p.GetInt("threads")));
-  const int envs = static_cast<int>(p.GetInt("envs")), candidates = static_cast<int>(p.GetInt("candidates"));
-  const int prompt_tokens = static_cast<int>(p.GetInt("prompt-tokens")), cand_tokens = static_cast<int>(p.GetInt("candidate-tokens"));
-  if (envs < 1 || candidates < 1 || prompt_tokens < 2 || cand_tokens < 1 || p.GetInt("repeats") < 1) {
-    return Fail(absl::InvalidArgumentError("--envs, --candidates, --repeats >= 1; --prompt-tokens >= 2; --candidate-tokens >= 1"));
+  const int envs = static_cast<int>(p.GetInt("envs")),
+            candidates = static_cast<int>(p.GetInt("candidates"));
+  const int prompt_tokens = static_cast<int>(p.GetInt("prompt-tokens")),
+            cand_tokens = static_cast<int>(p.GetInt("candidate-tokens"));
+  const int groups = static_cast<int>(p.GetInt("prefix-groups"));
+  if (envs < 1 || candidates < 1 || prompt_tokens < 2 || cand_tokens < 1 ||
+      p.GetInt("repeats") < 1 || groups < 0) {
+    return Fail(
+        absl::InvalidArgumentError("--envs, --candidates, --repeats >= 1; --prompt-tokens >= 2; "
+                                   "--candidate-tokens >= 1; --prefix-groups >= 0"));
   }
 
   auto model = models::LlamaModelImpl::Random(config, 1);
@@ -79,7 +100,8 @@ int BenchScorer(const Args& args) {
   lora.dropout = 0;
   model->EnableLora(lora);
   model->to(device, dtype);
-  models::ActionScorer scorer(model, models::ValueHead(config.hidden_size), models::ScoreNormalisation::kTokenMean);
+  models::ActionScorer scorer(model, models::ValueHead(config.hidden_size),
+                              models::ScoreNormalisation::kTokenMean);
   scorer.model().eval();
 
   Rng rng(3);
@@ -87,10 +109,16 @@ int BenchScorer(const Args& args) {
   for (int b = 0; b < envs; ++b) {
     models::ScoringRequest r;
     const int len = prompt_tokens + rng.UniformInt(-prompt_tokens / 10, prompt_tokens / 10);
-    for (int t = 0; t < len; ++t) r.prompt.push_back(static_cast<int32_t>(rng.Uniform(config.vocab_size)));
+    for (int t = 0; t < len; ++t)
+      r.prompt.push_back(static_cast<int32_t>(rng.Uniform(config.vocab_size)));
+    std::vector<std::vector<int32_t>> group_prefix(groups);
+    for (auto& g : group_prefix) {
+      const int m = std::max(1, cand_tokens - 2 + rng.UniformInt(-2, 2));
+      for (int j = 0; j < m; ++j) g.push_back(static_cast<int32_t>(rng.Uniform(config.vocab_size)));
+    }
     for (int k = 0; k < candidates; ++k) {
-      std::vector<int32_t> c;
-      const int m = std::max(1, cand_tokens + rng.UniformInt(-2, 2));
+      std::vector<int32_t> c = groups > 0 ? group_prefix[k % groups] : std::vector<int32_t>{};
+      const int m = groups > 0 ? 2 : std::max(1, cand_tokens + rng.UniformInt(-2, 2));
       for (int j = 0; j < m; ++j) c.push_back(static_cast<int32_t>(rng.Uniform(config.vocab_size)));
       r.candidates.push_back(c);
     }
@@ -98,7 +126,12 @@ int BenchScorer(const Args& args) {
   }
   torch::NoGradGuard no_grad;
   model->MergeLora();  // acting path
-  struct Timing { double seconds_per_step = 0; double tokens_per_s = 0; int64_t tokens = 0; double peak_rss_mib = 0; };
+  struct Timing {
+    double seconds_per_step = 0;
+    double tokens_per_s = 0;
+    int64_t tokens = 0;
+    double peak_rss_mib = 0;
+  };
   auto time_mode = [&](models::ScoringMode mode) -> absl::StatusOr<Timing> {
     auto warm = scorer.Score(batch, mode);
     if (!warm.ok()) return warm.status();
@@ -111,29 +144,56 @@ int BenchScorer(const Args& args) {
       tokens += out->tokens_processed;
     }
     if (device.is_cuda()) torch::cuda::synchronize();
-    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    return Timing{s / p.GetInt("repeats"), tokens / s, tokens / p.GetInt("repeats"), PeakResidentMiB()};
+    const double s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return Timing{s / p.GetInt("repeats"), tokens / s, tokens / p.GetInt("repeats"),
+                  PeakResidentMiB()};
   };
+  auto trie = time_mode(models::ScoringMode::kTrie);
+  if (!trie.ok()) return Fail(trie.status());
   auto shared = time_mode(models::ScoringMode::kShared);
   if (!shared.ok()) return Fail(shared.status());
-  json out = {{"shape", shape}, {"device", p.GetString("device")}, {"dtype", p.GetString("dtype")},
-              {"threads", torch::get_num_threads()}, {"params", params},
-              {"workload", {{"envs", envs}, {"prompt_tokens", prompt_tokens}, {"candidates", candidates},
-                            {"candidate_tokens", cand_tokens}}},
-              {"shared", {{"seconds_per_step", shared->seconds_per_step}, {"tokens_per_step", shared->tokens},
-                          {"decoder_tokens_per_s", shared->tokens_per_s}, {"peak_rss_mib", shared->peak_rss_mib}}}};
+  json out = {{"shape", shape},
+              {"device", p.GetString("device")},
+              {"dtype", p.GetString("dtype")},
+              {"threads", torch::get_num_threads()},
+              {"params", params},
+              {"workload",
+               {{"envs", envs},
+                {"prompt_tokens", prompt_tokens},
+                {"candidates", candidates},
+                {"candidate_tokens", cand_tokens},
+                {"prefix_groups", groups}}},
+              {"trie",
+               {{"seconds_per_step", trie->seconds_per_step},
+                {"tokens_per_step", trie->tokens},
+                {"decoder_tokens_per_s", trie->tokens_per_s},
+                {"peak_rss_mib", trie->peak_rss_mib}}},
+              {"speedup_trie_over_shared", shared->seconds_per_step / trie->seconds_per_step},
+              {"shared",
+               {{"seconds_per_step", shared->seconds_per_step},
+                {"tokens_per_step", shared->tokens},
+                {"decoder_tokens_per_s", shared->tokens_per_s},
+                {"peak_rss_mib", shared->peak_rss_mib}}}};
   if (!p.GetBool("skip-naive")) {
     auto naive = time_mode(models::ScoringMode::kNaive);
     if (!naive.ok()) return Fail(naive.status());
-    out["naive"] = {{"seconds_per_step", naive->seconds_per_step}, {"tokens_per_step", naive->tokens},
-                    {"decoder_tokens_per_s", naive->tokens_per_s}, {"peak_rss_mib", naive->peak_rss_mib}};
+    out["naive"] = {{"seconds_per_step", naive->seconds_per_step},
+                    {"tokens_per_step", naive->tokens},
+                    {"decoder_tokens_per_s", naive->tokens_per_s},
+                    {"peak_rss_mib", naive->peak_rss_mib}};
     out["speedup_shared_over_naive"] = naive->seconds_per_step / shared->seconds_per_step;
-    // The two modes must agree (invariant 1): max |delta log p| over every candidate token.
+    out["speedup_trie_over_naive"] = naive->seconds_per_step / trie->seconds_per_step;
+    // The modes must agree (invariant 1): max |delta log p| over every candidate token.
     auto a = scorer.Score(batch, models::ScoringMode::kShared);
+    auto t = scorer.Score(batch, models::ScoringMode::kTrie);
     auto b = scorer.Score(batch, models::ScoringMode::kNaive);
-    if (!a.ok() || !b.ok()) return Fail(!a.ok() ? a.status() : b.status());
+    if (!a.ok() || !b.ok() || !t.ok())
+      return Fail(!a.ok() ? a.status() : !t.ok() ? t.status() : b.status());
     out["max_abs_token_logprob_diff"] =
         (a->token_logprobs - b->token_logprobs).abs().max().to(torch::kCPU).item<double>();
+    out["max_abs_token_logprob_diff_trie"] =
+        (t->token_logprobs - b->token_logprobs).abs().max().to(torch::kCPU).item<double>();
   }
   if (p.GetBool("json")) {
     std::cout << out.dump(1) << "\n";

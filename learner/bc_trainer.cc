@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <map>
+#include <tuple>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_format.h"
@@ -17,14 +18,15 @@
 
 namespace viper::learner {
 
-torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model, const models::ScoringOutput& out,
-                               const torch::Tensor& chosen) {
+torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model,
+                               const models::ScoringOutput& out, const torch::Tensor& chosen) {
   TORCH_CHECK(out.prompt_states.defined(), "LanguageModelNll needs a shared-mode scoring output");
   const int64_t L = out.prompt_ids.size(1);
   torch::Tensor sum = torch::zeros({}, out.token_logprobs.options());
-  torch::Tensor count = out.token_mask.gather(1, chosen.view({-1, 1, 1}).expand({-1, 1, out.token_mask.size(2)}))
-                            .sum()
-                            .to(torch::kFloat32);
+  torch::Tensor count =
+      out.token_mask.gather(1, chosen.view({-1, 1, 1}).expand({-1, 1, out.token_mask.size(2)}))
+          .sum()
+          .to(torch::kFloat32);
   if (L > 1) {
     auto logits = model.Logits(out.prompt_states.narrow(1, 0, L - 1)).to(torch::kFloat32);
     auto targets = out.prompt_ids.narrow(1, 1, L - 1);
@@ -33,7 +35,8 @@ torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model, const models
     sum = sum - lp.masked_fill(mask.logical_not(), 0.0).sum();
     count = count + mask.sum().to(torch::kFloat32);
   }
-  auto action_lp = out.token_logprobs.gather(1, chosen.view({-1, 1, 1}).expand({-1, 1, out.token_logprobs.size(2)}));
+  auto action_lp = out.token_logprobs.gather(
+      1, chosen.view({-1, 1, 1}).expand({-1, 1, out.token_logprobs.size(2)}));
   sum = sum - action_lp.sum();  // already 0 where masked
   return sum / count.clamp_min(1);
 }
@@ -88,19 +91,68 @@ absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& polic
   return std::make_pair(nll / steps.size(), hits / steps.size());
 }
 
+namespace {
+
+// What a decision adds to its batch's padded tensors: the candidate count, the longest candidate
+// and the prompt, in words (the scorer pads [B, K, M] candidates and [B, L] prompts).
+struct PaddedShape {
+  size_t candidates = 0, candidate_words = 0, prompt_words = 0;
+  auto Key() const { return std::tie(candidates, candidate_words, prompt_words); }
+};
+
+size_t Words(const std::string& s) { return std::count(s.begin(), s.end(), ' ') + 1; }
+
+PaddedShape ShapeOf(const rl::StepRecord& s) {
+  PaddedShape shape;
+  shape.candidates = s.candidates.size();
+  for (const auto& c : s.candidates)
+    shape.candidate_words = std::max(shape.candidate_words, Words(c));
+  shape.prompt_words = Words(s.goal) + Words(s.description);
+  for (const auto& a : s.past_actions) shape.prompt_words += Words(a);
+  return shape;
+}
+
+}  // namespace
+
+std::vector<std::vector<size_t>> EpochBatches(const std::vector<rl::StepRecord>& steps,
+                                              int batch_size, int length_group_batches, Rng* rng) {
+  TORCH_CHECK(batch_size > 0, "EpochBatches needs a positive batch size");
+  std::vector<size_t> order(steps.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  rng->Shuffle(order);
+  const size_t batch = batch_size;
+  if (length_group_batches > 0) {
+    const size_t window = batch * length_group_batches;
+    std::vector<PaddedShape> shapes;
+    shapes.reserve(steps.size());
+    for (const auto& s : steps) shapes.push_back(ShapeOf(s));
+    for (size_t w = 0; w < order.size(); w += window) {
+      // stable: equal shapes keep their shuffled order
+      std::stable_sort(order.begin() + w, order.begin() + std::min(order.size(), w + window),
+                       [&](size_t a, size_t b) { return shapes[a].Key() < shapes[b].Key(); });
+    }
+  }
+  std::vector<std::vector<size_t>> batches;
+  for (size_t i = 0; i < order.size(); i += batch)
+    batches.emplace_back(order.begin() + i, order.begin() + std::min(order.size(), i + batch));
+  if (length_group_batches > 0) rng->Shuffle(batches);
+  return batches;
+}
+
 double BcLearningRate(const BcOptions& o, int64_t step, int64_t total_steps) {
   if (o.lr_schedule != "cosine") return o.learning_rate;
   constexpr int64_t kWarmup = 50;
   const double warm = std::min(1.0, static_cast<double>(step + 1) / kWarmup);
-  const double frac = std::clamp(static_cast<double>(step) / std::max<int64_t>(1, total_steps), 0.0, 1.0);
+  const double frac =
+      std::clamp(static_cast<double>(step) / std::max<int64_t>(1, total_steps), 0.0, 1.0);
   return o.learning_rate * warm * 0.5 * (1.0 + std::cos(M_PI * frac));
 }
 
 absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demonstrations& demos,
                                                const BcOptions& o) {
   if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
-    return absl::InvalidArgumentError("BC learning-rate schedule must be constant or cosine, not \"" +
-                                      o.lr_schedule + "\"");
+    return absl::InvalidArgumentError(
+        "BC learning-rate schedule must be constant or cosine, not \"" + o.lr_schedule + "\"");
   auto say = [&](const std::string& s) {
     if (o.progress) o.progress(s);
   };
@@ -116,12 +168,13 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
   for (auto& p : policy->Parameters(o.train_base))
     if (p.requires_grad()) params.push_back(p);
   torch::optim::Adam opt(params, torch::optim::AdamOptions(o.learning_rate));
+  if (o.batch_size < 1) return absl::InvalidArgumentError("BC batch size must be at least 1");
+  if (o.length_group_batches < 0)
+    return absl::InvalidArgumentError("BC length grouping must be 0 (off) or a number of batches");
   Rng rng(o.seed);
-  std::vector<size_t> order(demos.steps.size());
-  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
-
+  const size_t decisions = demos.steps.size();
   const int64_t steps_per_epoch =
-      (static_cast<int64_t>(order.size()) + o.batch_size - 1) / std::max(1, o.batch_size);
+      (static_cast<int64_t>(decisions) + o.batch_size - 1) / o.batch_size;
   const int64_t total_steps = steps_per_epoch * o.epochs;
   int64_t step = 0;
   BcResult result;
@@ -129,14 +182,13 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
   nlohmann::json log = nlohmann::json::array();
   for (int epoch = 0; epoch < o.epochs; ++epoch) {
     if (o.minutes > 0 && minutes() > o.minutes) break;
-    rng.Shuffle(order);
+    const auto batches = EpochBatches(demos.steps, o.batch_size, o.length_group_batches, &rng);
     policy->SetTraining(true);
     double loss_sum = 0, lm_sum = 0;
     std::map<std::string, std::pair<int, int>> by_verb;  // verb -> (hits, decisions)
-    for (size_t i = 0; i < order.size(); i += o.batch_size) {
+    for (const auto& indices : batches) {
       std::vector<const rl::StepRecord*> batch;
-      for (size_t k = i; k < std::min(order.size(), i + o.batch_size); ++k)
-        batch.push_back(&demos.steps[order[k]]);
+      for (size_t k : indices) batch.push_back(&demos.steps[k]);
       VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(*policy, batch, o.lm_weight > 0));
       auto loss = r.nll.mean();
       if (o.lm_weight > 0) {
@@ -161,7 +213,7 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
     policy->SetTraining(false);
     int hit_total = 0;
     for (const auto& [verb, tally] : by_verb) hit_total += tally.first;
-    const double loss = loss_sum / order.size(), acc = static_cast<double>(hit_total) / order.size();
+    const double loss = loss_sum / decisions, acc = static_cast<double>(hit_total) / decisions;
     nlohmann::json verb_json = nlohmann::json::object();
     std::string verb_line;
     for (const auto& [verb, tally] : by_verb) {
@@ -191,15 +243,15 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
     log.push_back({{"epoch", epoch},
                    {"loss", loss},
                    {"train_accuracy", acc},
-                   {"lm_nll", lm_sum / order.size()},
+                   {"lm_nll", lm_sum / decisions},
                    {"train_accuracy_by_verb", verb_json},
                    {"valid_seen_success", success},
                    {"valid_seen", table.ToJson()},
                    {"minutes", minutes()}});
     say(absl::StrFormat(
         "bc: epoch %d  loss %.3f  train acc %.3f (%s)  valid_seen success %.3f%s  (%.1f min)",
-        epoch, loss, acc, absl::StripLeadingAsciiWhitespace(verb_line), success, best ? "  best" : "",
-        minutes()));
+        epoch, loss, acc, absl::StripLeadingAsciiWhitespace(verb_line), success,
+        best ? "  best" : "", minutes()));
   }
   if (result.best_epoch < 0)
     return absl::DeadlineExceededError("BC ran no epoch within its time budget");

@@ -10,6 +10,7 @@
 #include "absl/status/statusor.h"
 #include "agent/describer.h"
 #include "agent/policy.h"
+#include "common/random.h"
 #include "env/env_options.h"
 #include "learner/demonstrations.h"
 
@@ -25,6 +26,12 @@ struct BcOptions {
   // by `minutes` stops partway down), or "constant". On the quickstart's demonstrations, 5 epochs
   // at 3e-3: train accuracy 0.82 constant, 0.93 cosine.
   std::string lr_schedule = "cosine";
+  // > 0: each epoch's shuffled order is cut into windows of this many batches, each window sorted
+  // by its decisions' padded shape (candidates, candidate words, prompt words) before it is cut
+  // into batches, and the batches are shuffled. Batches then pad little (the scorer pads every
+  // decision of a batch to its largest), and the epoch still visits every decision once in a
+  // random order of batches. 0: plain shuffled batches.
+  int length_group_batches = 32;
   // Also train the base weights: only for the embedded random base, which has no pretraining to
   // keep. With a real checkpoint BC trains LoRA + value head as the paper does.
   bool train_base = false;
@@ -46,6 +53,11 @@ struct BcResult {
   std::string best_dir;
 };
 
+// One epoch's batches of indices into `steps` (see BcOptions::length_group_batches): a permutation
+// of 0..steps.size()-1 cut into batches of at most `batch_size`.
+std::vector<std::vector<size_t>> EpochBatches(const std::vector<rl::StepRecord>& steps,
+                                              int batch_size, int length_group_batches, Rng* rng);
+
 // The learning rate of step `step` (0-based) of `total_steps` under options.lr_schedule.
 double BcLearningRate(const BcOptions& options, int64_t step, int64_t total_steps);
 
@@ -57,8 +69,8 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
 // run over each prompt + chosen action as one sequence gives. The prompt's past actions are the
 // expert's own earlier choices, so in BC this is dense extra supervision for a base that had no
 // language-model pretraining.
-torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model, const models::ScoringOutput& out,
-                               const torch::Tensor& chosen);
+torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model,
+                               const models::ScoringOutput& out, const torch::Tensor& chosen);
 
 // Mean -log pi(chosen) and accuracy (argmax == chosen) of `steps` under `policy`, no gradients.
 absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& policy,

@@ -1,15 +1,18 @@
 // Scores every admissible action of B prompts with the policy's token log-probabilities.
-// Shared mode encodes each prompt once, keeps its KV cache, and runs all its candidates in one
-// batch against it (cost ~ prompt + K x action); naive mode runs each prompt+candidate as its own
-// sequence (the reference for equivalence tests and the benchmark). The value comes from the same
-// pass. Works with autograd (training) and under NoGradGuard (acting).
+// Trie mode (the default) encodes each prompt once, keeps its KV cache, and runs the candidates'
+// distinct prefixes once each as a token tree against it (cost ~ prompt + distinct prefixes:
+// ALFWorld's "go to cabinet 1..6" share "go to cabinet"); shared mode runs every candidate as its
+// own row against the cache (cost ~ prompt + K x action); naive mode runs each prompt+candidate as
+// its own sequence (the reference for equivalence tests and the benchmark). All three give the
+// same numbers. The value comes from the same pass. Works with autograd (training) and under
+// NoGradGuard (acting).
 #pragma once
+
+#include <torch/torch.h>
 
 #include <cstdint>
 #include <memory>
 #include <vector>
-
-#include <torch/torch.h>
 
 #include "absl/status/statusor.h"
 #include "models/llama.h"
@@ -18,10 +21,10 @@
 namespace viper::models {
 
 enum class ScoreNormalisation { kSum, kTokenMean };
-enum class ScoringMode { kShared, kNaive };
+enum class ScoringMode { kTrie, kShared, kNaive };
 
 struct ScoringRequest {
-  std::vector<int32_t> prompt;                   // token ids, BOS included if the tokenizer adds one
+  std::vector<int32_t> prompt;  // token ids, BOS included if the tokenizer adds one
   std::vector<std::vector<int32_t>> candidates;  // each tokenised on its own (with a leading space)
 };
 
@@ -33,8 +36,9 @@ struct ScoringOutput {
   torch::Tensor log_probs;       // [B, K] log pi = log_softmax(scores); -inf for padding
   torch::Tensor values;          // [B] (undefined without a value head)
   torch::Tensor prompt_hidden;   // [B, H] final hidden state of each prompt's last token
-  // Shared mode only: every prompt position's final hidden state [B, L, H], the (right-padded)
-  // prompt ids [B, L] and their mask, for a language-model loss on the prompts at no extra pass.
+  // Trie and shared modes only: every prompt position's final hidden state [B, L, H], the
+  // (right-padded) prompt ids [B, L] and their mask, for a language-model loss on the prompts at no
+  // extra pass.
   torch::Tensor prompt_states;
   torch::Tensor prompt_ids;
   torch::Tensor prompt_valid;
@@ -50,8 +54,8 @@ class ActionScorer {
   // candidate list or candidate, token id outside the vocabulary, prompt + candidate longer than
   // the model's context.
   absl::StatusOr<ScoringOutput> Score(const std::vector<ScoringRequest>& batch,
-                                      ScoringMode mode = ScoringMode::kShared) const;
-  // Shared-mode scoring with the prompts given as embeddings [B, L, H] (L = the longest prompt;
+                                      ScoringMode mode = ScoringMode::kTrie) const;
+  // Trie-mode scoring with the prompts given as embeddings [B, L, H] (L = the longest prompt;
   // rows past a prompt's length are ignored) instead of looked up from their ids: the entry point
   // for attributions to input embeddings. The requests' prompt ids give the lengths and are
   // validated as in Score. Differentiable with respect to `prompt_embeds`.
@@ -63,7 +67,21 @@ class ActionScorer {
 
  private:
   absl::Status Validate(const std::vector<ScoringRequest>& batch) const;
-  ScoringOutput ScoreShared(const std::vector<ScoringRequest>& batch, const torch::Tensor& prompt_embeds = {}) const;
+  // The prompt pass all shared modes begin with: prompts through the decoder (cache kept), the
+  // candidate tensors and masks, and every candidate's first-token log-prob.
+  struct PromptPass {
+    torch::Device device = torch::kCPU;
+    KVCache cache;
+    std::vector<int64_t> lengths;  // prompt lengths
+    torch::Tensor candidates;      // [B, K, M] token ids, 0 where padded
+    torch::Tensor first;           // [B, K] log p(first token | prompt)
+  };
+  PromptPass EncodePrompts(const std::vector<ScoringRequest>& batch,
+                           const torch::Tensor& prompt_embeds, ScoringOutput* out) const;
+  ScoringOutput ScoreShared(const std::vector<ScoringRequest>& batch,
+                            const torch::Tensor& prompt_embeds = {}) const;
+  ScoringOutput ScoreTrie(const std::vector<ScoringRequest>& batch,
+                          const torch::Tensor& prompt_embeds = {}) const;
   ScoringOutput ScoreNaive(const std::vector<ScoringRequest>& batch) const;
   void Finish(ScoringOutput* out) const;
 

@@ -41,7 +41,8 @@ std::string ProjectionKey(int layer, const std::string& proj) {
 }  // namespace
 
 std::vector<std::pair<std::string, std::vector<int64_t>>> LlamaTensorShapes(const LlamaConfig& c) {
-  const int64_t h = c.hidden_size, d = c.head_dim, nh = c.num_attention_heads, kvh = c.num_key_value_heads;
+  const int64_t h = c.hidden_size, d = c.head_dim, nh = c.num_attention_heads,
+                kvh = c.num_key_value_heads;
   std::vector<std::pair<std::string, std::vector<int64_t>>> out;
   out.push_back({"model.embed_tokens.weight", {c.vocab_size, h}});
   for (int i = 0; i < c.num_hidden_layers; ++i) {
@@ -63,10 +64,12 @@ std::vector<std::pair<std::string, std::vector<int64_t>>> LlamaTensorShapes(cons
 
 LlamaModelImpl::LlamaModelImpl(LlamaConfig config) : config_(std::move(config)), rope_(config_) {}
 
-void LlamaModelImpl::Build(const std::function<torch::Tensor(const std::string&, std::vector<int64_t>)>& get) {
+void LlamaModelImpl::Build(
+    const std::function<torch::Tensor(const std::string&, std::vector<int64_t>)>& get) {
   const auto shapes = LlamaTensorShapes(config_);
   auto shape_of = [&](const std::string& name) {
-    for (const auto& [n, s] : shapes) if (n == name) return s;
+    for (const auto& [n, s] : shapes)
+      if (n == name) return s;
     return std::vector<int64_t>{};
   };
   auto fetch = [&](const std::string& name) { return get(name, shape_of(name)); };
@@ -74,22 +77,26 @@ void LlamaModelImpl::Build(const std::function<torch::Tensor(const std::string&,
   for (int i = 0; i < config_.num_hidden_layers; ++i) {
     DecoderLayer layer;
     const std::string p = absl::StrCat("model.layers.", i, ".");
-    layer->input_layernorm = layer->register_module("input_layernorm", RmsNorm(fetch(p + "input_layernorm.weight"), config_.rms_norm_eps));
+    layer->input_layernorm = layer->register_module(
+        "input_layernorm", RmsNorm(fetch(p + "input_layernorm.weight"), config_.rms_norm_eps));
     layer->post_attention_layernorm = layer->register_module(
-        "post_attention_layernorm", RmsNorm(fetch(p + "post_attention_layernorm.weight"), config_.rms_norm_eps));
+        "post_attention_layernorm",
+        RmsNorm(fetch(p + "post_attention_layernorm.weight"), config_.rms_norm_eps));
     for (const auto* group : {&kAttentionProjections, &kMlpProjections}) {
       for (const std::string& proj : *group) {
-        *layer->Projection(proj) = layer->register_module(proj, LoraLinear(fetch(ProjectionKey(i, proj) + ".weight")));
+        *layer->Projection(proj) =
+            layer->register_module(proj, LoraLinear(fetch(ProjectionKey(i, proj) + ".weight")));
       }
     }
     layers_.push_back(register_module(absl::StrCat("layer", i), layer));
   }
   norm_ = register_module("norm", RmsNorm(fetch("model.norm.weight"), config_.rms_norm_eps));
-  if (!config_.tie_word_embeddings) lm_head_ = register_parameter("lm_head", fetch("lm_head.weight"), false);
+  if (!config_.tie_word_embeddings)
+    lm_head_ = register_parameter("lm_head", fetch("lm_head.weight"), false);
 }
 
-absl::StatusOr<std::shared_ptr<LlamaModelImpl>> LlamaModelImpl::FromFolder(const std::string& dir, torch::Device device,
-                                                                          torch::ScalarType dtype) {
+absl::StatusOr<std::shared_ptr<LlamaModelImpl>> LlamaModelImpl::FromFolder(
+    const std::string& dir, torch::Device device, torch::ScalarType dtype) {
   auto config = LoadLlamaConfig(dir);
   if (!config.ok()) return config.status();
   auto tensors = CheckpointTensors::OpenFolder(dir);
@@ -127,11 +134,13 @@ absl::Status LlamaModelImpl::SaveFolder(const std::string& dir) const {
     const std::string p = absl::StrCat("model.layers.", i, ".");
     const DecoderLayer& layer = layers_[i];
     tensors.push_back({p + "input_layernorm.weight", layer->input_layernorm->weight()});
-    tensors.push_back({p + "post_attention_layernorm.weight", layer->post_attention_layernorm->weight()});
+    tensors.push_back(
+        {p + "post_attention_layernorm.weight", layer->post_attention_layernorm->weight()});
     for (const auto* group : {&kAttentionProjections, &kMlpProjections}) {
       for (const std::string& proj : *group) {
         const LoraLinear& l = *layer->Projection(proj);
-        TORCH_CHECK(!l->merged(), "SaveFolder with merged LoRA would save the adapter into the base");
+        TORCH_CHECK(!l->merged(),
+                    "SaveFolder with merged LoRA would save the adapter into the base");
         tensors.push_back({ProjectionKey(i, proj) + ".weight", l->weight()});
       }
     }
@@ -175,10 +184,12 @@ std::vector<torch::Tensor> LlamaModelImpl::TrainableParameters() const {
 }
 
 void LlamaModelImpl::MergeLora() {
-  for (auto& layer : layers_) for (const auto& t : lora_options_.target_modules) (*layer->Projection(t))->Merge();
+  for (auto& layer : layers_)
+    for (const auto& t : lora_options_.target_modules) (*layer->Projection(t))->Merge();
 }
 void LlamaModelImpl::UnmergeLora() {
-  for (auto& layer : layers_) for (const auto& t : lora_options_.target_modules) (*layer->Projection(t))->Unmerge();
+  for (auto& layer : layers_)
+    for (const auto& t : lora_options_.target_modules) (*layer->Projection(t))->Unmerge();
 }
 
 torch::Tensor LlamaModelImpl::Embed(const torch::Tensor& ids) const {
@@ -190,14 +201,17 @@ torch::Tensor LlamaModelImpl::AllowedMask(const torch::Tensor& q_pos, const torc
   // q_pos [B, T], k_pos [B, S], k_valid [B, S] -> [B, 1, T, S]
   auto diff = q_pos.unsqueeze(-1) - k_pos.unsqueeze(1);  // [B, T, S]
   auto allowed = (diff >= 0).logical_and(k_valid.unsqueeze(1));
-  if (config_.sliding_window.has_value()) allowed = allowed.logical_and(diff < *config_.sliding_window);
+  if (config_.sliding_window.has_value())
+    allowed = allowed.logical_and(diff < *config_.sliding_window);
   return allowed.unsqueeze(1);
 }
 
 torch::Tensor LlamaModelImpl::Forward(const torch::Tensor& embeds, const torch::Tensor& positions,
-                                      const torch::Tensor& valid, const KVCache* past, KVCache* present) {
+                                      const torch::Tensor& valid, const KVCache* past,
+                                      KVCache* present) {
   const int64_t B = embeds.size(0), T = embeds.size(1);
-  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads, d = config_.head_dim;
+  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads,
+                d = config_.head_dim;
   auto [cos, sin] = rope_.CosSin(positions);
   torch::Tensor k_pos = positions, k_valid = valid;
   if (past != nullptr && past->length() > 0) {
@@ -225,7 +239,8 @@ torch::Tensor LlamaModelImpl::Forward(const torch::Tensor& embeds, const torch::
       k_all = torch::cat({past->layers[li].k, k}, 2);
       v_all = torch::cat({past->layers[li].v, v}, 2);
     }
-    auto attn = MaskedAttention(q, RepeatKvHeads(k_all, nh / kvh), RepeatKvHeads(v_all, nh / kvh), allowed);
+    auto attn =
+        MaskedAttention(q, RepeatKvHeads(k_all, nh / kvh), RepeatKvHeads(v_all, nh / kvh), allowed);
     x = x + layer->o_proj(attn.transpose(1, 2).reshape({B, T, nh * d}));
     auto m = layer->post_attention_layernorm(x);
     x = x + layer->down_proj(torch::silu(layer->gate_proj(m)) * layer->up_proj(m));
@@ -233,10 +248,13 @@ torch::Tensor LlamaModelImpl::Forward(const torch::Tensor& embeds, const torch::
   return norm_(x);
 }
 
-torch::Tensor LlamaModelImpl::ForwardContinuations(const torch::Tensor& ids, const torch::Tensor& positions,
-                                                   const torch::Tensor& valid, const KVCache& prefix) {
+torch::Tensor LlamaModelImpl::ForwardContinuations(const torch::Tensor& ids,
+                                                   const torch::Tensor& positions,
+                                                   const torch::Tensor& valid,
+                                                   const KVCache& prefix) {
   const int64_t B = ids.size(0), C = ids.size(1), M = ids.size(2);
-  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads, d = config_.head_dim;
+  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads,
+                d = config_.head_dim;
   const int64_t groups = nh / kvh;
   auto flat_pos = positions.reshape({B, C * M});
   auto [cos, sin] = rope_.CosSin(flat_pos);  // [B, CM, d]
@@ -260,16 +278,51 @@ torch::Tensor LlamaModelImpl::ForwardContinuations(const torch::Tensor& ids, con
     auto q = ApplyRotary(layer->q_proj(h).view({B, C * M, nh, d}).transpose(1, 2), cos, sin);
     auto k = ApplyRotary(layer->k_proj(h).view({B, C * M, kvh, d}).transpose(1, 2), cos, sin);
     auto v = layer->v_proj(h).view({B, C * M, kvh, d}).transpose(1, 2);
-    auto to5 = [&](const torch::Tensor& t, int64_t heads) { return t.reshape({B, heads, C, M, d}); };
-    auto attn = PrefixAttention(to5(q, nh), to5(RepeatKvHeads(k, groups), nh), to5(RepeatKvHeads(v, groups), nh),
-                                RepeatKvHeads(prefix.layers[li].k, groups), RepeatKvHeads(prefix.layers[li].v, groups),
-                                prefix_allowed, self_allowed);  // [B, H, C, M, d]
+    auto to5 = [&](const torch::Tensor& t, int64_t heads) {
+      return t.reshape({B, heads, C, M, d});
+    };
+    auto attn = PrefixAttention(
+        to5(q, nh), to5(RepeatKvHeads(k, groups), nh), to5(RepeatKvHeads(v, groups), nh),
+        RepeatKvHeads(prefix.layers[li].k, groups), RepeatKvHeads(prefix.layers[li].v, groups),
+        prefix_allowed, self_allowed);  // [B, H, C, M, d]
     attn = attn.reshape({B, nh, C * M, d}).transpose(1, 2).reshape({B, C * M, nh * d});
     x = x + layer->o_proj(attn);
     auto m = layer->post_attention_layernorm(x);
     x = x + layer->down_proj(torch::silu(layer->gate_proj(m)) * layer->up_proj(m));
   }
   return norm_(x).reshape({B, C, M, config_.hidden_size});
+}
+
+torch::Tensor LlamaModelImpl::ForwardTree(const torch::Tensor& ids, const torch::Tensor& positions,
+                                          const torch::Tensor& attends, const KVCache& prefix) {
+  const int64_t B = ids.size(0), N = ids.size(1);
+  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads,
+                d = config_.head_dim;
+  auto [cos, sin] = rope_.CosSin(positions);
+  auto prefix_allowed = AllowedMask(positions, prefix.positions, prefix.valid);  // [B, 1, N, P]
+  auto self_allowed = attends;
+  if (config_.sliding_window.has_value()) {
+    auto diff = positions.unsqueeze(-1) - positions.unsqueeze(-2);
+    self_allowed = self_allowed.logical_and(diff < *config_.sliding_window);
+  }
+  const auto allowed =
+      torch::cat({prefix_allowed, self_allowed.unsqueeze(1)}, -1);  // [B, 1, N, P + N]
+  torch::Tensor x = Embed(ids);
+  for (size_t li = 0; li < layers_.size(); ++li) {
+    DecoderLayer& layer = layers_[li];
+    auto h = layer->input_layernorm(x);
+    auto q = ApplyRotary(layer->q_proj(h).view({B, N, nh, d}).transpose(1, 2), cos, sin);
+    auto k = ApplyRotary(layer->k_proj(h).view({B, N, kvh, d}).transpose(1, 2), cos, sin);
+    auto v = layer->v_proj(h).view({B, N, kvh, d}).transpose(1, 2);
+    auto k_all = torch::cat({prefix.layers[li].k, k}, 2),
+         v_all = torch::cat({prefix.layers[li].v, v}, 2);
+    auto attn =
+        MaskedAttention(q, RepeatKvHeads(k_all, nh / kvh), RepeatKvHeads(v_all, nh / kvh), allowed);
+    x = x + layer->o_proj(attn.transpose(1, 2).reshape({B, N, nh * d}));
+    auto m = layer->post_attention_layernorm(x);
+    x = x + layer->down_proj(torch::silu(layer->gate_proj(m)) * layer->up_proj(m));
+  }
+  return norm_(x);
 }
 
 torch::Tensor LlamaModelImpl::Logits(const torch::Tensor& hidden) const {

@@ -2,11 +2,11 @@
 // embeddings) with LoRA-capable projections, loading Hugging Face checkpoint folders as published.
 #pragma once
 
+#include <torch/torch.h>
+
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <torch/torch.h>
 
 #include "absl/status/statusor.h"
 #include "models/hf_config.h"
@@ -43,9 +43,9 @@ class LlamaModelImpl : public torch::nn::Module {
  public:
   // Loads config.json + model.safetensors (or a sharded index) from `dir`, converting weights to
   // `dtype` on `device`. Every missing tensor or wrong shape is an error naming it and the file.
-  static absl::StatusOr<std::shared_ptr<LlamaModelImpl>> FromFolder(const std::string& dir,
-                                                                    torch::Device device = torch::kCPU,
-                                                                    torch::ScalarType dtype = torch::kFloat32);
+  static absl::StatusOr<std::shared_ptr<LlamaModelImpl>> FromFolder(
+      const std::string& dir, torch::Device device = torch::kCPU,
+      torch::ScalarType dtype = torch::kFloat32);
   // Random weights (normal, std 0.02, like transformers' init) for tests and the embedded default.
   static std::shared_ptr<LlamaModelImpl> Random(const LlamaConfig& config, uint64_t seed);
   // Writes config.json + model.safetensors in Hugging Face's layout (loadable by FromFolder and
@@ -68,18 +68,26 @@ class LlamaModelImpl : public torch::nn::Module {
   // Runs the decoder over `embeds` [B, T, H] at `positions` [B, T] where `valid` [B, T] marks real
   // tokens; attends to `past` (may be null) and itself causally. Returns the final-norm hidden
   // states [B, T, H]; if `present` is given, it receives this chunk's keys/values.
-  torch::Tensor Forward(const torch::Tensor& embeds, const torch::Tensor& positions, const torch::Tensor& valid,
-                        const KVCache* past, KVCache* present);
-  // Continuations against a prompt cache: ids [B, C, M] at positions [B, C, M] with valid [B, C, M];
-  // row (b, c) attends to prompt b's cache and causally to its own tokens. Returns [B, C, M, H].
+  torch::Tensor Forward(const torch::Tensor& embeds, const torch::Tensor& positions,
+                        const torch::Tensor& valid, const KVCache* past, KVCache* present);
+  // Continuations against a prompt cache: ids [B, C, M] at positions [B, C, M] with valid [B, C,
+  // M]; row (b, c) attends to prompt b's cache and causally to its own tokens. Returns [B, C, M,
+  // H].
   torch::Tensor ForwardContinuations(const torch::Tensor& ids, const torch::Tensor& positions,
                                      const torch::Tensor& valid, const KVCache& prefix);
+  // A tree of continuation tokens against a prompt cache (the candidates' shared prefixes, each
+  // run once): node n of prompt b is token ids[b, n] at positions[b, n] and attends to prompt b's
+  // cache and to the nodes m where attends[b, n, m] is true (its ancestors and itself). A padding
+  // node should attend to itself. Returns the final-norm hidden states [B, N, H].
+  torch::Tensor ForwardTree(const torch::Tensor& ids, const torch::Tensor& positions,
+                            const torch::Tensor& attends, const KVCache& prefix);
   torch::Tensor Logits(const torch::Tensor& hidden) const;
 
  private:
   explicit LlamaModelImpl(LlamaConfig config);
   void Build(const std::function<torch::Tensor(const std::string&, std::vector<int64_t>)>& get);
-  torch::Tensor AllowedMask(const torch::Tensor& q_pos, const torch::Tensor& k_pos, const torch::Tensor& k_valid) const;
+  torch::Tensor AllowedMask(const torch::Tensor& q_pos, const torch::Tensor& k_pos,
+                            const torch::Tensor& k_valid) const;
 
   LlamaConfig config_;
   torch::Tensor embed_tokens_;
@@ -92,6 +100,7 @@ class LlamaModelImpl : public torch::nn::Module {
 };
 
 // Hugging Face names of every base tensor of a config, with shapes.
-std::vector<std::pair<std::string, std::vector<int64_t>>> LlamaTensorShapes(const LlamaConfig& config);
+std::vector<std::pair<std::string, std::vector<int64_t>>> LlamaTensorShapes(
+    const LlamaConfig& config);
 
 }  // namespace viper::models

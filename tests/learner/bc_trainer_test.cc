@@ -35,5 +35,61 @@ TEST(BcLearningRateTest, UnknownScheduleIsRefusedBeforeTraining) {
   EXPECT_NE(r.status().message().find("linear"), std::string::npos) << r.status();
 }
 
+// Decisions with 1..30 candidates of 2..5 words and prompts of varying length.
+std::vector<rl::StepRecord> MixedDecisions(int n) {
+  Rng rng(7);
+  std::vector<rl::StepRecord> steps(n);
+  for (auto& s : steps) {
+    s.goal = "put a apple in fridge";
+    s.description = std::string(rng.UniformInt(1, 40), 'x');
+    const int k = rng.UniformInt(1, 30);
+    for (int c = 0; c < k; ++c)
+      s.candidates.push_back(c % 3 == 0 ? "go to cabinet 1" : "take apple 1 from countertop 2");
+    if (rng.Bernoulli(0.5)) s.candidates.push_back("look");
+  }
+  return steps;
+}
+
+// Candidate slots the scorer pads each batch to: batch size x the largest candidate count.
+size_t PaddedCandidates(const std::vector<rl::StepRecord>& steps,
+                        const std::vector<std::vector<size_t>>& batches) {
+  size_t padded = 0;
+  for (const auto& b : batches) {
+    size_t k = 0;
+    for (size_t i : b) k = std::max(k, steps[i].candidates.size());
+    padded += k * b.size();
+  }
+  return padded;
+}
+
+TEST(EpochBatchesTest, EveryDecisionOnceAndLessPaddingWhenGrouped) {
+  const auto steps = MixedDecisions(1000);
+  Rng plain_rng(3), grouped_rng(3);
+  const auto plain = EpochBatches(steps, 16, /*length_group_batches=*/0, &plain_rng);
+  const auto grouped = EpochBatches(steps, 16, /*length_group_batches=*/8, &grouped_rng);
+  for (const auto* batches : {&plain, &grouped}) {
+    std::vector<int> seen(steps.size(), 0);
+    for (const auto& b : *batches) {
+      EXPECT_LE(b.size(), 16u);
+      for (size_t i : b) ++seen[i];
+    }
+    EXPECT_EQ(std::count(seen.begin(), seen.end(), 1), static_cast<long>(steps.size()));
+    EXPECT_EQ(batches->size(), 63u);  // ceil(1000 / 16)
+  }
+  EXPECT_LT(PaddedCandidates(steps, grouped), 0.8 * PaddedCandidates(steps, plain));
+  // Grouping stays within windows of 8 batches: the epoch is still shuffled, not sorted whole.
+  size_t ascending = 0;
+  for (size_t i = 1; i < grouped.size(); ++i)
+    ascending +=
+        steps[grouped[i][0]].candidates.size() >= steps[grouped[i - 1][0]].candidates.size();
+  EXPECT_LT(ascending, grouped.size() - 5);
+}
+
+TEST(EpochBatchesTest, EpochsDiffer) {
+  const auto steps = MixedDecisions(200);
+  Rng rng(5);
+  EXPECT_NE(EpochBatches(steps, 16, 4, &rng), EpochBatches(steps, 16, 4, &rng));
+}
+
 }  // namespace
 }  // namespace viper::learner

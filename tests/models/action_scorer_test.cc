@@ -30,6 +30,26 @@ std::vector<ScoringRequest> MixedBatch(uint64_t seed) {
   return batch;
 }
 
+// ALFWorld-like candidates: shared prefixes ("go to cabinet 1" / "go to cabinet 2"), one
+// candidate a prefix of another, a duplicate, and single-token ones.
+std::vector<ScoringRequest> PrefixSharingBatch(uint64_t seed) {
+  Rng rng(seed);
+  std::vector<ScoringRequest> batch;
+  const std::vector<std::vector<int32_t>> pool = {
+      {5, 6, 7, 1},          {5, 6, 7, 2}, {5, 6, 7, 3}, {5, 6, 8, 1}, {5, 6, 9},   {10, 7, 1},
+      {10, 7, 1, 11, 12, 2}, {10, 7},      {13},         {14},         {5, 6, 7, 2}};
+  for (int b = 0; b < 4; ++b) {
+    ScoringRequest r;
+    const int len = 4 + 7 * b;
+    for (int t = 0; t < len; ++t) r.prompt.push_back(static_cast<int32_t>(1 + rng.Uniform(90)));
+    for (size_t c = 0; c < pool.size(); ++c)
+      if (b == 3 ? c >= 8 : (c + b) % 4 != 3)
+        r.candidates.push_back(pool[c]);  // b = 3: one-token only + the duplicate
+    batch.push_back(r);
+  }
+  return batch;
+}
+
 // A fresh head predicts 0 everywhere; random weights make its comparison meaningful.
 ValueHead RandomValueHead(int64_t hidden, int64_t width, uint64_t seed) {
   ValueHead head(hidden, width, seed);
@@ -55,7 +75,11 @@ TEST_P(ScorerEquivalenceTest, SharedEqualsNaive) {
   const double d_tok = (shared->token_logprobs - naive->token_logprobs).abs().max().item<double>();
   EXPECT_LE(d_tok, 1e-4);
   auto finite = shared->candidate_mask;
-  const double d_pi = (shared->log_probs.masked_select(finite) - naive->log_probs.masked_select(finite)).abs().max().item<double>();
+  const double d_pi =
+      (shared->log_probs.masked_select(finite) - naive->log_probs.masked_select(finite))
+          .abs()
+          .max()
+          .item<double>();
   EXPECT_LE(d_pi, 1e-4);
   EXPECT_GT(shared->values.abs().max().item<double>(), 1e-3);
   EXPECT_LE((shared->values - naive->values).abs().max().item<double>(), 1e-4);
@@ -67,12 +91,50 @@ TEST_P(ScorerEquivalenceTest, SharedEqualsNaive) {
   EXPECT_LT(shared->token_logprobs.masked_select(shared->token_mask).max().item<double>(), 0.0);
 }
 
+TEST_P(ScorerEquivalenceTest, TrieEqualsNaiveAndRunsFewerTokens) {
+  auto model = LlamaModelImpl::Random(TinyConfig(/*sliding_window=*/GetParam()), 13);
+  EnableRandomLora(*model, 14);
+  ActionScorer scorer(model, RandomValueHead(64, 32, 4), ScoreNormalisation::kTokenMean);
+  torch::NoGradGuard no_grad;
+  for (const auto& batch : {PrefixSharingBatch(3), MixedBatch(6)}) {
+    auto trie = scorer.Score(batch, ScoringMode::kTrie);
+    auto rows = scorer.Score(batch, ScoringMode::kShared);
+    auto naive = scorer.Score(batch, ScoringMode::kNaive);
+    ASSERT_TRUE(trie.ok()) << trie.status();
+    ASSERT_TRUE(rows.ok() && naive.ok());
+    ASSERT_EQ(trie->token_logprobs.sizes(), naive->token_logprobs.sizes());
+    EXPECT_TRUE(torch::equal(trie->token_mask, naive->token_mask));
+    EXPECT_LE((trie->token_logprobs - naive->token_logprobs).abs().max().item<double>(), 1e-4);
+    auto real = trie->candidate_mask;
+    EXPECT_LE((trie->log_probs.masked_select(real) - naive->log_probs.masked_select(real))
+                  .abs()
+                  .max()
+                  .item<double>(),
+              1e-4);
+    EXPECT_LE((trie->values - naive->values).abs().max().item<double>(), 1e-4);
+    EXPECT_LE(trie->tokens_processed, rows->tokens_processed);
+    EXPECT_LT(trie->token_logprobs.masked_select(trie->token_mask).max().item<double>(), 0.0);
+  }
+  // Identical candidates get identical scores; shared prefixes are run once.
+  auto batch = PrefixSharingBatch(3);
+  auto trie = scorer.Score(batch, ScoringMode::kTrie);
+  auto rows = scorer.Score(batch, ScoringMode::kShared);
+  ASSERT_TRUE(trie.ok() && rows.ok());
+  const auto& cands = batch[0].candidates;
+  const int64_t last = static_cast<int64_t>(cands.size()) - 1;  // {5, 6, 7, 2} again
+  ASSERT_EQ(cands[last], cands[1]);
+  EXPECT_EQ(trie->scores[0][last].item<float>(), trie->scores[0][1].item<float>());
+  EXPECT_LT(trie->tokens_processed, rows->tokens_processed - 20);
+}
+
 TEST_P(ScorerEquivalenceTest, LoraGradientsAgree) {
   auto grads = [&](ScoringMode mode) {
     auto model = LlamaModelImpl::Random(TinyConfig(GetParam()), 21);
     EnableRandomLora(*model, 22);
     ActionScorer scorer(model, nullptr, ScoreNormalisation::kSum);
-    auto out = scorer.Score(MixedBatch(9), mode);
+    auto batch = MixedBatch(9);
+    for (const auto& r : PrefixSharingBatch(10)) batch.push_back(r);
+    auto out = scorer.Score(batch, mode);
     EXPECT_TRUE(out.ok());
     // BC-style loss: -log pi(candidate 1) of every prompt.
     auto loss = -out->log_probs.select(1, 1).sum();
@@ -82,14 +144,18 @@ TEST_P(ScorerEquivalenceTest, LoraGradientsAgree) {
     return g;
   };
   auto shared = grads(ScoringMode::kShared);
+  auto trie = grads(ScoringMode::kTrie);
   auto naive = grads(ScoringMode::kNaive);
   ASSERT_EQ(shared.size(), naive.size());
-  double max_rel = 0;
+  ASSERT_EQ(trie.size(), naive.size());
+  double max_rel = 0, max_rel_trie = 0;
   for (size_t i = 0; i < shared.size(); ++i) {
     const double scale = naive[i].abs().max().item<double>() + 1e-8;
     max_rel = std::max(max_rel, (shared[i] - naive[i]).abs().max().item<double>() / scale);
+    max_rel_trie = std::max(max_rel_trie, (trie[i] - naive[i]).abs().max().item<double>() / scale);
   }
   EXPECT_LE(max_rel, 1e-4);
+  EXPECT_LE(max_rel_trie, 1e-4);
   double total = 0;
   for (auto& g : shared) total += g.abs().sum().item<double>();
   EXPECT_GT(total, 0) << "gradients must reach the LoRA weights";
@@ -100,20 +166,26 @@ INSTANTIATE_TEST_SUITE_P(LlamaAndSlidingWindow, ScorerEquivalenceTest, ::testing
 TEST(ActionScorerTest, SumVersusTokenMean) {
   auto model = LlamaModelImpl::Random(TinyConfig(), 31);
   torch::NoGradGuard no_grad;
-  ActionScorer sum(model, nullptr, ScoreNormalisation::kSum), mean(model, nullptr, ScoreNormalisation::kTokenMean);
+  ActionScorer sum(model, nullptr, ScoreNormalisation::kSum),
+      mean(model, nullptr, ScoreNormalisation::kTokenMean);
   auto batch = MixedBatch(3);
   auto a = sum.Score(batch), b = mean.Score(batch);
   auto lengths = a->token_mask.sum(-1).to(torch::kFloat32);
   auto expected = a->scores / lengths;
   auto m = a->candidate_mask;
-  EXPECT_LT((expected.masked_select(m) - b->scores.masked_select(m)).abs().max().item<double>(), 1e-6);
-  EXPECT_TRUE(std::isinf(a->scores[0][a->scores.size(1) - 1].item<double>())) << "padding candidates score -inf";
+  EXPECT_LT((expected.masked_select(m) - b->scores.masked_select(m)).abs().max().item<double>(),
+            1e-6);
+  EXPECT_TRUE(std::isinf(a->scores[0][a->scores.size(1) - 1].item<double>()))
+      << "padding candidates score -inf";
 }
 
 TEST(ActionScorerTest, BadInputIsNamed) {
   auto model = LlamaModelImpl::Random(TinyConfig(), 41);
   ActionScorer scorer(model, nullptr, ScoreNormalisation::kSum);
-  struct Case { std::vector<ScoringRequest> batch; const char* needle; };
+  struct Case {
+    std::vector<ScoringRequest> batch;
+    const char* needle;
+  };
   std::vector<int32_t> long_prompt(255, 1);
   std::vector<Case> cases = {
       {{}, "empty batch"},
