@@ -91,7 +91,7 @@ int LearnerBc(const Args& args) {
   p.AddInt("epochs", 8, "epochs");
   p.AddDouble("minutes", 0, "stop starting epochs after this many minutes (0 = no limit)");
   p.AddInt("batch", 16, "decisions per step");
-  p.AddInt("length-group", 32,
+  p.AddInt("length-group", 0,
            "sort each window of this many batches by padded shape before cutting it into batches "
            "(0 = off)");
   p.AddDouble("lr", 1e-3, "Adam learning rate");

@@ -31,7 +31,7 @@ struct BcOptions {
   // into batches, and the batches are shuffled. Batches then pad little (the scorer pads every
   // decision of a batch to its largest), and the epoch still visits every decision once in a
   // random order of batches. 0: plain shuffled batches.
-  int length_group_batches = 32;
+  int length_group_batches = 0;
   // Also train the base weights: only for the embedded random base, which has no pretraining to
   // keep. With a real checkpoint BC trains LoRA + value head as the paper does.
   bool train_base = false;
