@@ -19,7 +19,7 @@ captioner:
 learner:
   port: 50070
   ranks: 1
-  updates: 8
+  updates: 20
   steps_per_update: 400   # the paper's; ~20 episodes per update here
   max_policy_lag: 1
   checkpoint_every: 2

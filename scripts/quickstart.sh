@@ -46,7 +46,7 @@ $VIPER captioner eval --model "$CAPTIONER" --split valid_unseen --max-frames $FR
 stage 7/11 "policy: tiny Llama + WordLevel tokenizer from the environment's vocabulary, random init"
 $VIPER policy init --out "$OUT/policy-init"
 stage 8/11 "behavioural cloning on captioned demonstrations (best valid_seen epoch kept)"
-if [ $SMOKE = 1 ]; then BC_FLAGS="--epochs 1 --eval-games 6"; else BC_FLAGS="--epochs 6 --lr 5e-3 --eval-games 40 --threads 2"; fi
+if [ $SMOKE = 1 ]; then BC_FLAGS="--epochs 1 --eval-games 6"; else BC_FLAGS="--epochs 8 --lr 5e-3 --eval-games 40 --threads 2"; fi
 rm -rf "$OUT/bc"
 $VIPER learner bc --policy "$OUT/policy-init" --demos "$OUT/demos" --out "$OUT/bc" \
   --perception caption --captioner "$CAPTIONER" $BC_FLAGS
