@@ -582,7 +582,8 @@ absl::Status CaptionService::DoCaption(const grpc::ServerContext& context,
       }
       metrics_.cache_misses->Increment();
     }
-    jobs.push_back(CaptionJob{std::move(images[i]), std::move(key)});
+    // Keyed by the image as sent; prepared here, on this request's thread, not in the batch.
+    jobs.push_back(CaptionJob{captioner_->PrepareForBatch(std::move(images[i])), std::move(key)});
     job_index.push_back(i);
   }
   if (!jobs.empty()) {

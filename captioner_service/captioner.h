@@ -30,6 +30,11 @@ class Captioner {
   // One caption per image, in order. Called from one thread at a time by the service.
   virtual absl::StatusOr<std::vector<std::string>> Caption(const std::vector<const Image*>& images,
                                                            const CaptionSettings& settings) = 0;
+  // Per-image work the service runs on each request's own thread before the image joins a batch,
+  // so it overlaps the batch worker instead of adding to it (Florence-2: the resize to the model's
+  // input size). Called concurrently from many threads; the result must caption exactly as the
+  // input would. Default: nothing to do.
+  virtual Image PrepareForBatch(Image image) const { return image; }
   virtual bool SupportsTask(absl::string_view task) const = 0;
   // Identifies the model (folder + weights hash), so caches and clients can tell models apart.
   virtual std::string model_id() const = 0;

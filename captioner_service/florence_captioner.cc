@@ -7,6 +7,7 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
+#include "captioner_service/bicubic_resample.h"
 #include "common/hash.h"
 #include "models/generation.h"
 
@@ -38,7 +39,8 @@ absl::StatusOr<std::string> WeightsFingerprint(const std::string& folder) {
     }
     std::sort(files.begin(), files.end());
   }
-  if (files.empty()) return absl::NotFoundError(absl::StrCat("no .safetensors weights in ", folder));
+  if (files.empty())
+    return absl::NotFoundError(absl::StrCat("no .safetensors weights in ", folder));
   constexpr uint64_t kWhole = 64ull << 20, kSample = 4ull << 20;
   Sha256 hash;
   // Captions depend on the pixels the model sees too: a new resampler must not reuse cached
@@ -48,7 +50,8 @@ absl::StatusOr<std::string> WeightsFingerprint(const std::string& folder) {
   for (const fs::path& f : files) {
     std::error_code ec;
     const uint64_t size = fs::file_size(f, ec);
-    if (ec) return absl::NotFoundError(absl::StrCat("cannot stat ", f.string(), ": ", ec.message()));
+    if (ec)
+      return absl::NotFoundError(absl::StrCat("cannot stat ", f.string(), ": ", ec.message()));
     std::ifstream in(f, std::ios::binary);
     if (!in) return absl::NotFoundError(absl::StrCat("cannot read ", f.string()));
     hash.Update(absl::StrCat(f.filename().string(), ":", size, ";"));
@@ -71,8 +74,8 @@ absl::StatusOr<std::string> WeightsFingerprint(const std::string& folder) {
 
 }  // namespace
 
-absl::StatusOr<std::unique_ptr<FlorenceCaptioner>> FlorenceCaptioner::Load(const std::string& folder,
-                                                                           torch::Device device) {
+absl::StatusOr<std::unique_ptr<FlorenceCaptioner>> FlorenceCaptioner::Load(
+    const std::string& folder, torch::Device device) {
   std::unique_ptr<FlorenceCaptioner> c(new FlorenceCaptioner());
   auto model = models::Florence2ModelImpl::FromFolder(folder, device, torch::kFloat32);
   if (!model.ok()) return model.status();
@@ -104,12 +107,28 @@ absl::StatusOr<std::vector<int32_t>> FlorenceCaptioner::PromptIds(absl::string_v
     return absl::InvalidArgumentError(absl::StrCat("unknown task tag '", task, "'"));
   }
   auto ids = tokenizer_->Encode(text, /*add_special_tokens=*/true);
-  if (ids.empty()) return absl::InvalidArgumentError(absl::StrCat("task '", task, "' gives no prompt tokens"));
+  if (ids.empty())
+    return absl::InvalidArgumentError(absl::StrCat("task '", task, "' gives no prompt tokens"));
   return ids;
 }
 
-absl::StatusOr<std::vector<std::string>> FlorenceCaptioner::Caption(const std::vector<const Image*>& images,
-                                                                    const CaptionSettings& settings) {
+Image FlorenceCaptioner::PrepareForBatch(Image image) const {
+  const int s = processor_.size;
+  if ((image.width == s && image.height == s) || image.width <= 0 || image.height <= 0 ||
+      image.rgb.size() != static_cast<size_t>(image.width) * image.height * 3) {
+    return image;  // already the input size, or malformed: Caption reports it
+  }
+  const std::vector<uint8_t> resized = ResizeBicubicPil(
+      reinterpret_cast<const uint8_t*>(image.rgb.data()), image.width, image.height, 3, s, s);
+  Image out;
+  out.width = s;
+  out.height = s;
+  out.rgb.assign(reinterpret_cast<const char*>(resized.data()), resized.size());
+  return out;
+}
+
+absl::StatusOr<std::vector<std::string>> FlorenceCaptioner::Caption(
+    const std::vector<const Image*>& images, const CaptionSettings& settings) {
   if (images.empty()) return std::vector<std::string>{};
   auto prompt = PromptIds(settings.task);
   if (!prompt.ok()) return prompt.status();
@@ -118,7 +137,10 @@ absl::StatusOr<std::vector<std::string>> FlorenceCaptioner::Caption(const std::v
   torch::NoGradGuard no_grad;
   const int64_t B = images.size();
   std::vector<int64_t> ids64(prompt->begin(), prompt->end());
-  auto text_ids = torch::tensor(ids64, torch::kInt64).unsqueeze(0).expand({B, static_cast<int64_t>(ids64.size())}).contiguous();
+  auto text_ids = torch::tensor(ids64, torch::kInt64)
+                      .unsqueeze(0)
+                      .expand({B, static_cast<int64_t>(ids64.size())})
+                      .contiguous();
   auto text_mask = torch::ones_like(text_ids, torch::kBool);
   auto enc = model_->Encode(pixels->to(device_), text_ids.to(device_), text_mask.to(device_));
   models::GenerationOptions g;
@@ -138,7 +160,8 @@ absl::StatusOr<std::vector<std::string>> FlorenceCaptioner::Caption(const std::v
   std::vector<std::string> out;
   for (const auto& seq : *generated) {
     std::vector<int32_t> ids(seq.begin(), seq.end());
-    out.push_back(std::string(absl::StripAsciiWhitespace(tokenizer_->Decode(ids, /*skip_special_tokens=*/true))));
+    out.push_back(std::string(
+        absl::StripAsciiWhitespace(tokenizer_->Decode(ids, /*skip_special_tokens=*/true))));
   }
   return out;
 }

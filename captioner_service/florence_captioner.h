@@ -20,11 +20,13 @@ const absl::flat_hash_map<std::string, std::string>& FlorenceTaskPrompts();
 
 class FlorenceCaptioner final : public Captioner {
  public:
-  static absl::StatusOr<std::unique_ptr<FlorenceCaptioner>> Load(const std::string& folder,
-                                                                 torch::Device device = torch::kCPU);
+  static absl::StatusOr<std::unique_ptr<FlorenceCaptioner>> Load(
+      const std::string& folder, torch::Device device = torch::kCPU);
 
   absl::StatusOr<std::vector<std::string>> Caption(const std::vector<const Image*>& images,
                                                    const CaptionSettings& settings) override;
+  // Resizes to the processor's input size (Pillow bicubic), which PreprocessImages then skips.
+  Image PrepareForBatch(Image image) const override;
   bool SupportsTask(absl::string_view task) const override;
   std::string model_id() const override { return model_id_; }
 

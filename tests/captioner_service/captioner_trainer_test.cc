@@ -69,6 +69,26 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   auto cap = FlorenceCaptioner::Load(dir);
   ASSERT_TRUE(cap.ok()) << cap.status();
   EXPECT_EQ((*cap)->processor().size, o.image_size);
+
+  // The service resizes on the request's thread (PrepareForBatch); the caption must not change.
+  Image frame;
+  frame.width = 300;
+  frame.height = 200;
+  for (int i = 0; i < frame.width * frame.height * 3; ++i) frame.rgb.push_back(static_cast<char>((i * 37) % 251));
+  const Image prepared = (*cap)->PrepareForBatch(frame);
+  EXPECT_EQ(prepared.width, o.image_size);
+  EXPECT_EQ(prepared.height, o.image_size);
+  EXPECT_EQ(prepared.rgb.size(), static_cast<size_t>(o.image_size * o.image_size * 3));
+  auto raw_pixels = PreprocessImages({&frame}, (*cap)->processor());
+  auto prepared_pixels = PreprocessImages({&prepared}, (*cap)->processor());
+  ASSERT_TRUE(raw_pixels.ok() && prepared_pixels.ok());
+  EXPECT_TRUE(torch::equal(*raw_pixels, *prepared_pixels));
+  CaptionSettings settings;
+  settings.max_new_tokens = 8;
+  auto from_raw = (*cap)->Caption({&frame}, settings);
+  auto from_prepared = (*cap)->Caption({&prepared}, settings);
+  ASSERT_TRUE(from_raw.ok() && from_prepared.ok());
+  EXPECT_EQ(*from_raw, *from_prepared);
   std::filesystem::remove_all(dir);
 }
 
