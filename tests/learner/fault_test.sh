@@ -13,7 +13,7 @@ mkdir -p "$WORK"
 cat > "$WORK/run.yaml" <<YAML
 run: {name: fault, dir: $WORK, seed: 3, auth_token: "fault-test-token"}
 policy: {base: $WORK/policy, perception: ground_truth}
-learner: {port: 50270, updates: 8, steps_per_update: 40, checkpoint_every: 1, keep_checkpoints: 2}
+learner: {port: 50270, updates: 12, steps_per_update: 120, checkpoint_every: 1, keep_checkpoints: 2}
 ppo: {epochs: 1, minibatch_size: 40}
 actors: {count: 2, envs_per_actor: 2}
 YAML
@@ -33,8 +33,11 @@ kill -9 "$ACTOR_PID"
 echo "fault_test: killed actor-0 (pid $ACTOR_PID) with SIGKILL"
 wait_for "actor-0 killed by signal 9; restarted" "$WORK/cluster1.out" 30
 wait_for "^update 4/" "$LOG" 240
-sleep 1  # into the next collection/update
+sleep 0.3  # into the next collection/update (an update takes ~1 s here)
 LEARNER_PID=$(sed -n 's/^cluster: started learner-0 (pid \([0-9]*\)).*/\1/p' "$WORK/cluster1.out")
+# A run that finished before the kill would test nothing: fail loudly instead.
+kill -0 "$LEARNER_PID" 2>/dev/null || { echo "fault_test: learner-0 ended before it could be killed"; tail -n 3 "$LOG"; exit 1; }
+grep -q "^update 12/12" "$LOG" && { echo "fault_test: learner-0 finished before it could be killed"; exit 1; }
 kill -9 "$LEARNER_PID"
 echo "fault_test: killed learner-0 (pid $LEARNER_PID) with SIGKILL"
 wait "$CLUSTER" || true
@@ -44,7 +47,7 @@ wait "$CLUSTER" || true
 "$VIPER" cluster --config "$WORK/run.yaml" > "$WORK/cluster2.out" 2>&1
 grep -q "resumed from" "$LOG" || { echo "fault_test: the learner did not resume"; exit 1; }
 grep "resumed from" "$LOG"
-grep -q "^update 8/8" "$LOG" || { echo "fault_test: the resumed run did not finish"; exit 1; }
+grep -q "^update 12/12" "$LOG" || { echo "fault_test: the resumed run did not finish"; exit 1; }
 "$VIPER" learner audit --run "$WORK/fault" | tee "$WORK/audit2.json"
 python3 - "$WORK/audit2.json" <<'PY'
 import json, sys
