@@ -67,18 +67,8 @@ absl::Status ActionScorer::Validate(const std::vector<ScoringRequest>& batch) co
 absl::StatusOr<ScoringOutput> ActionScorer::Score(const std::vector<ScoringRequest>& batch,
                                                   ScoringMode mode) const {
   if (absl::Status s = Validate(batch); !s.ok()) return s;
-  ScoringOutput out;
-  switch (mode) {
-    case ScoringMode::kTrie:
-      out = ScoreTrie(batch);
-      break;
-    case ScoringMode::kShared:
-      out = ScoreShared(batch);
-      break;
-    case ScoringMode::kNaive:
-      out = ScoreNaive(batch);
-      break;
-  }
+  ScoringOutput out =
+      mode == ScoringMode::kNaive ? ScoreNaive(batch) : ScoreSharedPrompt(batch, {}, mode);
   Finish(&out);
   return out;
 }
@@ -96,7 +86,7 @@ absl::StatusOr<ScoringOutput> ActionScorer::ScoreEmbedded(
         "prompt embeddings must be [", batch.size(), ", ", longest, ", ", hidden, "], got ",
         prompt_embeds.defined() ? c10::str(prompt_embeds.sizes()) : "undefined"));
   }
-  ScoringOutput out = ScoreTrie(batch, prompt_embeds);
+  ScoringOutput out = ScoreSharedPrompt(batch, prompt_embeds, ScoringMode::kTrie);
   Finish(&out);
   return out;
 }
@@ -173,18 +163,28 @@ ActionScorer::PromptPass ActionScorer::EncodePrompts(const std::vector<ScoringRe
   return pass;
 }
 
-ScoringOutput ActionScorer::ScoreShared(const std::vector<ScoringRequest>& batch,
-                                        const torch::Tensor& prompt_embeds) const {
+ScoringOutput ActionScorer::ScoreSharedPrompt(const std::vector<ScoringRequest>& batch,
+                                              const torch::Tensor& prompt_embeds,
+                                              ScoringMode mode) const {
   ScoringOutput out;
   PromptPass pass = EncodePrompts(batch, prompt_embeds, &out);
-  const int64_t B = batch.size(), K = pass.candidates.size(1), M = pass.candidates.size(2);
-  if (M == 1) {
-    out.token_logprobs = pass.first.unsqueeze(-1);
-    return out;
+  auto first = pass.first.unsqueeze(-1);
+  if (pass.candidates.size(2) == 1) {  // every candidate is one token: the prompt pass scored it
+    out.token_logprobs = first;
+  } else {
+    auto rest = mode == ScoringMode::kTrie ? TreeContinuations(batch, pass, &out)
+                                           : RowContinuations(batch, pass, &out);
+    out.token_logprobs = torch::cat({first, rest}, -1);
   }
+  return out;
+}
+
+torch::Tensor ActionScorer::RowContinuations(const std::vector<ScoringRequest>& batch,
+                                             const PromptPass& pass, ScoringOutput* out) const {
+  const int64_t B = batch.size(), K = pass.candidates.size(1), M = pass.candidates.size(2);
   // Tokens 0..M-2 of every candidate run against the prompt cache and predict tokens 1..M-1.
   auto in_ids = pass.candidates.narrow(2, 0, M - 1);
-  auto in_valid = out.token_mask.narrow(2, 1, M - 1);  // token j is needed iff token j+1 exists
+  auto in_valid = out->token_mask.narrow(2, 1, M - 1);  // token j is needed iff token j+1 exists
   auto offsets =
       torch::arange(M - 1, torch::TensorOptions().dtype(torch::kInt64).device(pass.device));
   auto lens = ToTensor(pass.lengths, {B, 1, 1}, pass.device);
@@ -192,21 +192,14 @@ ScoringOutput ActionScorer::ScoreShared(const std::vector<ScoringRequest>& batch
   auto h = model_->ForwardContinuations(in_ids, in_pos, in_valid, pass.cache);  // [B, K, M-1, H]
   auto rest = TokenLogProbs(*model_, h, pass.candidates.narrow(2, 1, M - 1));
   for (const auto& r : batch) {
-    for (const auto& c : r.candidates) out.tokens_processed += c.size() - 1;
+    for (const auto& c : r.candidates) out->tokens_processed += c.size() - 1;
   }
-  out.token_logprobs = torch::cat({pass.first.unsqueeze(-1), rest}, -1);
-  return out;
+  return rest;
 }
 
-ScoringOutput ActionScorer::ScoreTrie(const std::vector<ScoringRequest>& batch,
-                                      const torch::Tensor& prompt_embeds) const {
-  ScoringOutput out;
-  PromptPass pass = EncodePrompts(batch, prompt_embeds, &out);
+torch::Tensor ActionScorer::TreeContinuations(const std::vector<ScoringRequest>& batch,
+                                              const PromptPass& pass, ScoringOutput* out) const {
   const int64_t B = batch.size(), K = pass.candidates.size(1), M = pass.candidates.size(2);
-  if (M == 1) {
-    out.token_logprobs = pass.first.unsqueeze(-1);
-    return out;
-  }
   // One node per distinct candidate prefix that predicts a further token: candidate k's token j
   // (j >= 1) is predicted by the node of its tokens 0..j-1. "go to cabinet 1" and "go to cabinet 2"
   // share the nodes "go", "go to" and "go to cabinet".
@@ -248,7 +241,7 @@ ScoringOutput ActionScorer::ScoreTrie(const std::vector<ScoringRequest>& batch,
       pos[b * N + n] = pass.lengths[b] + node_depth[b][n];
       for (int64_t a = node_parent[b][n]; a >= 0; a = node_parent[b][a]) row[a] = 1;
     }
-    out.tokens_processed += n_b;
+    out->tokens_processed += n_b;
   }
   auto attends_t =
       torch::from_blob(attends.data(), {B, N, N}, torch::kUInt8).to(torch::kBool).to(pass.device);
@@ -260,9 +253,7 @@ ScoringOutput ActionScorer::ScoreTrie(const std::vector<ScoringRequest>& batch,
   auto nodes = ToTensor(predictor, {B, K * (M - 1)}, pass.device);
   auto targets = pass.candidates.narrow(2, 1, M - 1).reshape({B, K * (M - 1)});
   auto picked = logits.reshape({B, N * V}).gather(1, nodes * V + targets);
-  auto rest = (picked - torch::logsumexp(logits, -1).gather(1, nodes)).reshape({B, K, M - 1});
-  out.token_logprobs = torch::cat({pass.first.unsqueeze(-1), rest}, -1);
-  return out;
+  return (picked - torch::logsumexp(logits, -1).gather(1, nodes)).reshape({B, K, M - 1});
 }
 
 ScoringOutput ActionScorer::ScoreNaive(const std::vector<ScoringRequest>& batch) const {

@@ -78,10 +78,14 @@ class ActionScorer {
   };
   PromptPass EncodePrompts(const std::vector<ScoringRequest>& batch,
                            const torch::Tensor& prompt_embeds, ScoringOutput* out) const;
-  ScoringOutput ScoreShared(const std::vector<ScoringRequest>& batch,
-                            const torch::Tensor& prompt_embeds = {}) const;
-  ScoringOutput ScoreTrie(const std::vector<ScoringRequest>& batch,
-                          const torch::Tensor& prompt_embeds = {}) const;
+  // Trie or shared-row mode: the prompt pass, then the candidates' tokens after their first.
+  ScoringOutput ScoreSharedPrompt(const std::vector<ScoringRequest>& batch,
+                                  const torch::Tensor& prompt_embeds, ScoringMode mode) const;
+  // log p of candidate tokens 1..M-1 [B, K, M-1], one row per candidate / one tree node per prefix.
+  torch::Tensor RowContinuations(const std::vector<ScoringRequest>& batch, const PromptPass& pass,
+                                 ScoringOutput* out) const;
+  torch::Tensor TreeContinuations(const std::vector<ScoringRequest>& batch, const PromptPass& pass,
+                                  ScoringOutput* out) const;
   ScoringOutput ScoreNaive(const std::vector<ScoringRequest>& batch) const;
   void Finish(ScoringOutput* out) const;
 

@@ -209,33 +209,37 @@ torch::Tensor LlamaModelImpl::AllowedMask(const torch::Tensor& q_pos, const torc
 torch::Tensor LlamaModelImpl::Forward(const torch::Tensor& embeds, const torch::Tensor& positions,
                                       const torch::Tensor& valid, const KVCache* past,
                                       KVCache* present) {
-  const int64_t B = embeds.size(0), T = embeds.size(1);
-  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads,
-                d = config_.head_dim;
-  auto [cos, sin] = rope_.CosSin(positions);
+  const bool has_past = past != nullptr && past->length() > 0;
   torch::Tensor k_pos = positions, k_valid = valid;
-  if (past != nullptr && past->length() > 0) {
+  if (has_past) {
     k_pos = torch::cat({past->positions, positions}, 1);
     k_valid = torch::cat({past->valid, valid}, 1);
   }
-  const torch::Tensor allowed = AllowedMask(positions, k_pos, k_valid);
   if (present != nullptr) {
     present->layers.clear();
     present->positions = positions;
     present->valid = valid;
   }
-  torch::Tensor x = embeds;
+  return RunLayers(embeds, positions, has_past ? past : nullptr,
+                   AllowedMask(positions, k_pos, k_valid), present);
+}
+
+torch::Tensor LlamaModelImpl::RunLayers(torch::Tensor x, const torch::Tensor& positions,
+                                        const KVCache* past, const torch::Tensor& allowed,
+                                        KVCache* present) {
+  const int64_t B = x.size(0), T = x.size(1);
+  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads,
+                d = config_.head_dim;
+  auto [cos, sin] = rope_.CosSin(positions);
   for (size_t li = 0; li < layers_.size(); ++li) {
     DecoderLayer& layer = layers_[li];
     auto h = layer->input_layernorm(x);
-    auto q = layer->q_proj(h).view({B, T, nh, d}).transpose(1, 2);
-    auto k = layer->k_proj(h).view({B, T, kvh, d}).transpose(1, 2);
+    auto q = ApplyRotary(layer->q_proj(h).view({B, T, nh, d}).transpose(1, 2), cos, sin);
+    auto k = ApplyRotary(layer->k_proj(h).view({B, T, kvh, d}).transpose(1, 2), cos, sin);
     auto v = layer->v_proj(h).view({B, T, kvh, d}).transpose(1, 2);
-    q = ApplyRotary(q, cos, sin);
-    k = ApplyRotary(k, cos, sin);
     if (present != nullptr) present->layers.push_back({k, v});
     torch::Tensor k_all = k, v_all = v;
-    if (past != nullptr && past->length() > 0) {
+    if (past != nullptr) {
       k_all = torch::cat({past->layers[li].k, k}, 2);
       v_all = torch::cat({past->layers[li].v, v}, 2);
     }
@@ -295,10 +299,6 @@ torch::Tensor LlamaModelImpl::ForwardContinuations(const torch::Tensor& ids,
 
 torch::Tensor LlamaModelImpl::ForwardTree(const torch::Tensor& ids, const torch::Tensor& positions,
                                           const torch::Tensor& attends, const KVCache& prefix) {
-  const int64_t B = ids.size(0), N = ids.size(1);
-  const int64_t nh = config_.num_attention_heads, kvh = config_.num_key_value_heads,
-                d = config_.head_dim;
-  auto [cos, sin] = rope_.CosSin(positions);
   auto prefix_allowed = AllowedMask(positions, prefix.positions, prefix.valid);  // [B, 1, N, P]
   auto self_allowed = attends;
   if (config_.sliding_window.has_value()) {
@@ -307,22 +307,7 @@ torch::Tensor LlamaModelImpl::ForwardTree(const torch::Tensor& ids, const torch:
   }
   const auto allowed =
       torch::cat({prefix_allowed, self_allowed.unsqueeze(1)}, -1);  // [B, 1, N, P + N]
-  torch::Tensor x = Embed(ids);
-  for (size_t li = 0; li < layers_.size(); ++li) {
-    DecoderLayer& layer = layers_[li];
-    auto h = layer->input_layernorm(x);
-    auto q = ApplyRotary(layer->q_proj(h).view({B, N, nh, d}).transpose(1, 2), cos, sin);
-    auto k = ApplyRotary(layer->k_proj(h).view({B, N, kvh, d}).transpose(1, 2), cos, sin);
-    auto v = layer->v_proj(h).view({B, N, kvh, d}).transpose(1, 2);
-    auto k_all = torch::cat({prefix.layers[li].k, k}, 2),
-         v_all = torch::cat({prefix.layers[li].v, v}, 2);
-    auto attn =
-        MaskedAttention(q, RepeatKvHeads(k_all, nh / kvh), RepeatKvHeads(v_all, nh / kvh), allowed);
-    x = x + layer->o_proj(attn.transpose(1, 2).reshape({B, N, nh * d}));
-    auto m = layer->post_attention_layernorm(x);
-    x = x + layer->down_proj(torch::silu(layer->gate_proj(m)) * layer->up_proj(m));
-  }
-  return norm_(x);
+  return RunLayers(Embed(ids), positions, &prefix, allowed, nullptr);
 }
 
 torch::Tensor LlamaModelImpl::Logits(const torch::Tensor& hidden) const {

@@ -86,6 +86,11 @@ class LlamaModelImpl : public torch::nn::Module {
  private:
   explicit LlamaModelImpl(LlamaConfig config);
   void Build(const std::function<torch::Tensor(const std::string&, std::vector<int64_t>)>& get);
+  // The decoder layers over hidden states x [B, T, H] at `positions`, attending to `past` (may be
+  // null; its keys first) and to x's own tokens where `allowed` [B, 1, T, S] says; `present`
+  // (may be null) receives the layers' keys/values. Returns the final-norm hidden states.
+  torch::Tensor RunLayers(torch::Tensor x, const torch::Tensor& positions, const KVCache* past,
+                          const torch::Tensor& allowed, KVCache* present);
   torch::Tensor AllowedMask(const torch::Tensor& q_pos, const torch::Tensor& k_pos,
                             const torch::Tensor& k_valid) const;
 
