@@ -92,6 +92,7 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
 
   agent::PolicyOptions po;
   po.normalisation = c.normalisation == "sum" ? models::ScoreNormalisation::kSum : models::ScoreNormalisation::kTokenMean;
+  po.temperature = c.temperature;
   VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));
 
   auto channel = CreateLearnerChannel(absl::StrCat(c.learner_host, ":", c.learner_port));

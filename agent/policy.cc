@@ -1,5 +1,6 @@
 #include "agent/policy.h"
 
+#include <cmath>
 #include <filesystem>
 
 #include "absl/strings/match.h"
@@ -23,6 +24,10 @@ std::string ShapeText(const torch::Tensor& t) { return absl::StrCat("[", absl::S
 absl::StatusOr<std::unique_ptr<Policy>> Policy::Load(const std::string& base_dir, const std::string& adapter_dir,
                                                      const PolicyOptions& options) {
   namespace fs = std::filesystem;
+  if (!(options.temperature > 0) || !std::isfinite(options.temperature)) {
+    return absl::InvalidArgumentError(absl::StrCat("policy temperature must be a finite number > 0, got ",
+                                                   options.temperature));
+  }
   if (!fs::is_directory(base_dir)) {
     return absl::NotFoundError(absl::StrCat("policy base folder ", base_dir, " does not exist"));
   }
@@ -56,7 +61,8 @@ absl::StatusOr<std::unique_ptr<Policy>> Policy::Load(const std::string& base_dir
   } else {
     p->model_->EnableLora(options.lora);
   }
-  p->scorer_ = std::make_unique<models::ActionScorer>(p->model_, p->value_head_, options.normalisation);
+  p->scorer_ = std::make_unique<models::ActionScorer>(p->model_, p->value_head_, options.normalisation,
+                                                     options.temperature);
   p->SetTraining(false);
   return p;
 }

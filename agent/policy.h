@@ -21,6 +21,8 @@ namespace viper::agent {
 
 struct PolicyOptions {
   models::ScoreNormalisation normalisation = models::ScoreNormalisation::kTokenMean;
+  // pi = softmax(scores / temperature); see ActionScorer. 1 = the paper's policy.
+  double temperature = 1.0;
   models::LoraOptions lora;  // for a fresh adapter; a loaded one brings its own
   int value_head_width = 1024;
   uint64_t seed = 1;  // LoRA A and value-head initialisation

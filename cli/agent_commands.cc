@@ -181,6 +181,7 @@ int Eval(const Args& args) {
   p.AddBool("sample", "sample actions instead of greedy");
   p.AddInt("sample-seed", -1,
            "seed of --sample's draws (-1: the game seed), to average over several");
+  p.AddDouble("temperature", 1.0, "--sample draws from softmax(scores / T) (policy.temperature of a run)");
   AddThreadsFlag(p);
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
@@ -196,6 +197,9 @@ int Eval(const Args& args) {
   const uint64_t sample_seed = p.GetInt("sample-seed") < 0
                                    ? env_options->seed
                                    : static_cast<uint64_t>(p.GetInt("sample-seed"));
+  const double temperature = p.GetDouble("temperature");
+  if (!(temperature > 0) || !std::isfinite(temperature))
+    return Fail(absl::InvalidArgumentError("--temperature must be a finite number > 0"));
   agent::EvaluationOptions eo;
   eo.split = *split;
   eo.max_games = static_cast<int>(p.GetInt("max-games"));
@@ -209,8 +213,10 @@ int Eval(const Args& args) {
     if (policy) return absl::OkStatus();
     if (p.GetString("checkpoint").empty())
       return absl::InvalidArgumentError("--checkpoint is required for this agent");
+    agent::PolicyOptions po;
+    po.temperature = temperature;
     VIPER_ASSIGN_OR_RETURN(
-        policy, agent::LoadPolicyCheckpoint(p.GetString("checkpoint"), p.GetString("base")));
+        policy, agent::LoadPolicyCheckpoint(p.GetString("checkpoint"), p.GetString("base"), po));
     return absl::OkStatus();
   };
   for (absl::string_view agent_name :

@@ -130,6 +130,7 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
   agent::PolicyOptions po;
   po.normalisation = c.normalisation == "sum" ? models::ScoreNormalisation::kSum
                                               : models::ScoreNormalisation::kTokenMean;
+  po.temperature = c.temperature;
   po.seed = c.seed;
   VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));
 

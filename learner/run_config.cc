@@ -36,7 +36,7 @@ Setter Bind(T* field) {
 nlohmann::json RunConfig::TrainingFingerprint() const {
   return {{"seed", seed},
           {"policy", {{"base", policy_base}, {"init", policy_init}, {"normalisation", normalisation},
-                      {"perception", perception}}},
+                      {"temperature", temperature}, {"perception", perception}}},
           {"learner", {{"ranks", ranks}, {"steps_per_update", steps_per_update}, {"max_policy_lag", max_policy_lag}}},
           {"ppo", {{"epochs", ppo.epochs}, {"minibatch_size", ppo.minibatch_size}, {"clip", ppo.clip},
                    {"entropy_coef", ppo.entropy_coef}, {"value_coef", ppo.value_coef},
@@ -58,6 +58,7 @@ absl::Status RunConfig::Validate() const {
   if (name.empty() || name.find('/') != std::string::npos) return bad("run.name must be a non-empty folder name");
   if (policy_base.empty()) return bad("policy.base is required (a Hugging Face model folder)");
   if (normalisation != "token_mean" && normalisation != "sum") return bad("policy.normalisation must be token_mean or sum");
+  if (!(temperature > 0) || !std::isfinite(temperature)) return bad("policy.temperature must be a finite number > 0");
   if (perception != "caption" && perception != "text_oracle" && perception != "ground_truth") {
     return bad("policy.perception must be caption, text_oracle or ground_truth");
   }
@@ -109,7 +110,8 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                {"auth_token", Bind(&c.auth_token)}, {"threads", Bind(&c.threads)},
                {"bind", Bind(&c.bind_host)}}},
       {"policy", {{"base", Bind(&c.policy_base)}, {"init", Bind(&c.policy_init)},
-                  {"normalisation", Bind(&c.normalisation)}, {"perception", Bind(&c.perception)}}},
+                  {"normalisation", Bind(&c.normalisation)}, {"temperature", Bind(&c.temperature)},
+                  {"perception", Bind(&c.perception)}}},
       {"captioner", {{"model", Bind(&c.captioner_model)}, {"port", Bind(&c.captioner_port)},
                      {"host", Bind(&c.captioner_host)},
                      {"max_batch", Bind(&c.captioner_max_batch)}, {"max_wait_ms", Bind(&c.captioner_max_wait_ms)}}},

@@ -25,6 +25,10 @@ struct RunConfig {
   std::string policy_base;       // Hugging Face folder of the base model
   std::string policy_init;       // checkpoint (adapter + value head) to start from; may be empty
   std::string normalisation = "token_mean";  // token_mean | sum
+  // pi = softmax(scores / temperature) for acting and PPO; greedy evaluation ignores it. < 1
+  // samples closer to the greedy path, so the episodes PPO learns from are the ones where
+  // greedy play itself is uncertain rather than the policy's low-probability slips.
+  double temperature = 1.0;
   std::string perception = "caption";        // caption | text_oracle | ground_truth
   // captioner:
   std::string captioner_model = "runs/captioner";

@@ -342,7 +342,7 @@ void ActionScorer::Finish(ScoringOutput* out) const {
     sums = sums / out->token_mask.sum(-1).clamp_min(1).to(torch::kFloat32);
   }
   out->scores = sums.masked_fill(out->candidate_mask.logical_not(), neg_inf);
-  out->log_probs = torch::log_softmax(out->scores, -1);
+  out->log_probs = torch::log_softmax(temperature_ == 1.0 ? out->scores : out->scores / temperature_, -1);
   if (value_head_) out->values = value_head_->forward(out->prompt_hidden);
 }
 

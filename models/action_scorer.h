@@ -10,6 +10,7 @@
 
 #include <torch/torch.h>
 
+#include <cmath>
 #include <cstdint>
 #include <memory>
 #include <vector>
@@ -33,7 +34,7 @@ struct ScoringOutput {
   torch::Tensor token_mask;      // bool [B, K, M]
   torch::Tensor candidate_mask;  // bool [B, K]
   torch::Tensor scores;          // [B, K] sum or token-mean; -inf for padding candidates
-  torch::Tensor log_probs;       // [B, K] log pi = log_softmax(scores); -inf for padding
+  torch::Tensor log_probs;       // [B, K] log pi = log_softmax(scores / T); -inf for padding
   torch::Tensor values;          // [B] (undefined without a value head)
   torch::Tensor prompt_hidden;   // [B, H] final hidden state of each prompt's last token
   // Trie and shared modes only: every prompt position's final hidden state [B, L, H], the
@@ -47,8 +48,13 @@ struct ScoringOutput {
 
 class ActionScorer {
  public:
-  ActionScorer(std::shared_ptr<LlamaModelImpl> model, ValueHead value_head, ScoreNormalisation norm)
-      : model_(std::move(model)), value_head_(std::move(value_head)), norm_(norm) {}
+  // `temperature` > 0 divides the scores before the softmax: log pi = log_softmax(scores / T).
+  // The argmax (greedy play) does not depend on it; sampling, PPO's ratios and its entropy do.
+  ActionScorer(std::shared_ptr<LlamaModelImpl> model, ValueHead value_head, ScoreNormalisation norm,
+               double temperature = 1.0)
+      : model_(std::move(model)), value_head_(std::move(value_head)), norm_(norm), temperature_(temperature) {
+    TORCH_CHECK(temperature_ > 0 && std::isfinite(temperature_), "scorer temperature must be finite and > 0");
+  }
 
   // Errors (InvalidArgument naming the prompt/candidate index): empty batch, empty prompt, empty
   // candidate list or candidate, token id outside the vocabulary, prompt + candidate longer than
@@ -64,6 +70,7 @@ class ActionScorer {
 
   LlamaModelImpl& model() const { return *model_; }
   ScoreNormalisation normalisation() const { return norm_; }
+  double temperature() const { return temperature_; }
 
  private:
   absl::Status Validate(const std::vector<ScoringRequest>& batch) const;
@@ -92,6 +99,7 @@ class ActionScorer {
   std::shared_ptr<LlamaModelImpl> model_;
   mutable ValueHead value_head_;  // forward() is non-const in torch modules
   ScoreNormalisation norm_;
+  double temperature_ = 1.0;
 };
 
 }  // namespace viper::models

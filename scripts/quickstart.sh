@@ -14,8 +14,11 @@ SMOKE=0
 start=$(date +%s)
 stage() { echo "== [$1] $2  (at $(( $(date +%s) - start )) s)"; }
 scripts/install_deps.sh
-scripts/build.sh viper
-VIPER=build/cli/viper
+# VIPER=path/to/viper runs that binary instead of building one (e.g. a copy, while you edit).
+if [ -z "${VIPER:-}" ]; then
+  scripts/build.sh viper
+  VIPER=build/cli/viper
+fi
 if [ $SMOKE = 1 ]; then OUT=runs/quickstart-smoke; else OUT=runs/quickstart; fi
 mkdir -p "$OUT"
 

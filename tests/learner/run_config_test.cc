@@ -138,6 +138,19 @@ TEST_F(RunConfigTest, EveryValueIsRead) {
   EXPECT_EQ(fp["seed"], 7);
 }
 
+TEST_F(RunConfigTest, PolicyTemperatureIsReadValidatedAndFingerprinted) {
+  EXPECT_DOUBLE_EQ(RunConfig().temperature, 1.0);
+  auto c = ParseRunConfig("policy: {base: /m, temperature: 0.5}\n", kSource);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_DOUBLE_EQ(c->temperature, 0.5);
+  EXPECT_EQ(c->TrainingFingerprint()["policy"]["temperature"], 0.5);  // a resumed run keeps it
+  for (const char* bad : {"0", "-1", ".nan", ".inf"}) {
+    EXPECT_THAT(ErrorOf(absl::StrCat("policy: {base: /m, temperature: ", bad, "}\n")),
+                AllOf(HasSubstr(kSource), HasSubstr("policy.temperature")))
+        << bad;
+  }
+}
+
 TEST_F(RunConfigTest, AuthTokenFallsBackToTheEnvironment) {
   ::setenv("VIPER_AUTH_TOKEN", "from-env", 1);
   auto c = Parse("");

@@ -179,6 +179,24 @@ TEST(ActionScorerTest, SumVersusTokenMean) {
       << "padding candidates score -inf";
 }
 
+TEST(ActionScorerTest, TemperatureDividesScoresBeforeTheSoftmax) {
+  auto model = LlamaModelImpl::Random(TinyConfig(), 31);
+  torch::NoGradGuard no_grad;
+  ActionScorer plain(model, nullptr, ScoreNormalisation::kTokenMean),
+      cold(model, nullptr, ScoreNormalisation::kTokenMean, 0.5);
+  auto batch = MixedBatch(4);
+  auto a = plain.Score(batch), b = cold.Score(batch);
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_TRUE(torch::equal(a->scores, b->scores)) << "the scores themselves do not change";
+  auto m = a->candidate_mask;
+  auto expected = torch::log_softmax(a->scores / 0.5, -1);
+  EXPECT_LT((expected.masked_select(m) - b->log_probs.masked_select(m)).abs().max().item<double>(), 1e-6);
+  EXPECT_TRUE(torch::equal(a->log_probs.argmax(-1), b->log_probs.argmax(-1))) << "greedy choice unchanged";
+  // Colder is sharper: the top candidate's probability rises in every row with a unique maximum.
+  EXPECT_TRUE((b->log_probs.amax(-1) >= a->log_probs.amax(-1) - 1e-6).all().item<bool>());
+  EXPECT_GT((b->log_probs.amax(-1) - a->log_probs.amax(-1)).max().item<double>(), 1e-3);
+}
+
 TEST(ActionScorerTest, BadInputIsNamed) {
   auto model = LlamaModelImpl::Random(TinyConfig(), 41);
   ActionScorer scorer(model, nullptr, ScoreNormalisation::kSum);
