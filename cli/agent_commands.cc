@@ -110,11 +110,40 @@ int LearnerBc(const Args& args) {
   ApplyThreadsFlag(p);
   auto env_options = EnvOptionsFromFlags(p);
   if (!env_options.ok()) return Fail(env_options.status());
+  // Every flag is checked before the policy loads and the demonstrations are captioned (a minute
+  // for the quickstart's), so a typo fails at once.
+  learner::BcOptions o;
+  o.out_dir = p.GetString("out");
+  o.epochs = static_cast<int>(p.GetInt("epochs"));
+  o.minutes = p.GetDouble("minutes");
+  o.batch_size = static_cast<int>(p.GetInt("batch"));
+  o.learning_rate = p.GetDouble("lr");
+  o.lr_schedule = p.GetString("lr-schedule");
+  o.length_group_batches = static_cast<int>(p.GetInt("length-group"));
+  o.eval_games = static_cast<int>(p.GetInt("eval-games"));
+  o.env = *env_options;
+  o.progress = Print;
+  const std::string tb = p.GetString("train-base");
+  if (tb != "auto" && tb != "yes" && tb != "no")
+    return Fail(absl::InvalidArgumentError("--train-base must be yes, no or auto"));
+  const double lm_weight = p.GetDouble("lm-weight");
+  if (lm_weight != -1 && !(std::isfinite(lm_weight) && lm_weight >= 0))
+    return Fail(
+        absl::InvalidArgumentError("--lm-weight must be a finite number >= 0 (or -1 for auto)"));
+  if (auto s = learner::ValidateBcOptions(o); !s.ok()) return Fail(s);
+
   std::unique_ptr<captioner::FlorenceCaptioner> cap;
   auto describer = DescriberFromFlags(p, &cap);
   if (!describer.ok()) return Fail(describer.status());
   auto policy = agent::Policy::Load(p.GetString("policy"), "");
   if (!policy.ok()) return Fail(policy.status());
+  // A base made by `policy init` carries no pretraining: nothing to preserve.
+  o.train_base = tb == "auto" ? std::filesystem::exists(std::filesystem::path(p.GetString("policy")) /
+                                                        "tokenizer.json") &&
+                                    (*policy)->model().config().hidden_size <= 512
+                              : tb == "yes";
+  o.lm_weight = lm_weight == -1 ? (o.train_base ? 1.0 : 0.0) : lm_weight;
+  o.eval_describer = describer->get();
 
   learner::DemonstrationOptions dopt;
   dopt.demos_dir = p.GetString("demos");
@@ -126,35 +155,6 @@ int LearnerBc(const Args& args) {
   Print(absl::StrFormat(
       "bc: %d decisions from %d successful demonstrations (%d frames captioned now)",
       demos->steps.size(), demos->episodes, demos->captioned_frames));
-
-  learner::BcOptions o;
-  o.out_dir = p.GetString("out");
-  o.epochs = static_cast<int>(p.GetInt("epochs"));
-  o.minutes = p.GetDouble("minutes");
-  o.batch_size = static_cast<int>(p.GetInt("batch"));
-  o.learning_rate = p.GetDouble("lr");
-  o.lr_schedule = p.GetString("lr-schedule");  // TrainBehaviourCloning refuses an unknown one
-  o.length_group_batches = static_cast<int>(p.GetInt("length-group"));
-  const std::string tb = p.GetString("train-base");
-  if (tb == "auto") {
-    // A base made by `policy init` carries no pretraining: nothing to preserve.
-    o.train_base =
-        std::filesystem::exists(std::filesystem::path(p.GetString("policy")) / "tokenizer.json") &&
-        (*policy)->model().config().hidden_size <= 512;
-  } else if (tb == "yes" || tb == "no") {
-    o.train_base = tb == "yes";
-  } else {
-    return Fail(absl::InvalidArgumentError("--train-base must be yes, no or auto"));
-  }
-  o.lm_weight = p.GetDouble("lm-weight");
-  if (o.lm_weight == -1) o.lm_weight = o.train_base ? 1.0 : 0.0;
-  if (!std::isfinite(o.lm_weight) || o.lm_weight < 0)
-    return Fail(
-        absl::InvalidArgumentError("--lm-weight must be a finite number >= 0 (or -1 for auto)"));
-  o.eval_games = static_cast<int>(p.GetInt("eval-games"));
-  o.eval_describer = describer->get();
-  o.env = *env_options;
-  o.progress = Print;
   auto result = learner::TrainBehaviourCloning(policy->get(), *demos, o);
   if (!result.ok()) return Fail(result.status());
   Print(absl::StrFormat("bc: best epoch %d, valid_seen success %.3f, saved to %s",

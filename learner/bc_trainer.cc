@@ -148,11 +148,24 @@ double BcLearningRate(const BcOptions& o, int64_t step, int64_t total_steps) {
   return o.learning_rate * warm * 0.5 * (1.0 + std::cos(M_PI * frac));
 }
 
+absl::Status ValidateBcOptions(const BcOptions& o) {
+  auto bad = [](const std::string& what) { return absl::InvalidArgumentError(what); };
+  if (o.epochs < 1) return bad("BC needs at least 1 epoch");
+  if (o.batch_size < 1) return bad("BC batch size must be at least 1");
+  if (!(o.learning_rate > 0) || !std::isfinite(o.learning_rate))
+    return bad("BC learning rate must be a finite number > 0");
+  if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
+    return bad("BC learning-rate schedule must be constant or cosine, not \"" + o.lr_schedule + "\"");
+  if (o.length_group_batches < 0) return bad("BC length grouping must be 0 (off) or a number of batches");
+  if (!(o.minutes >= 0) || !std::isfinite(o.minutes)) return bad("BC minutes must be a finite number >= 0 (0 = no limit)");
+  if (!(o.lm_weight >= 0) || !std::isfinite(o.lm_weight)) return bad("BC LM weight must be a finite number >= 0");
+  if (o.eval_games < 0) return bad("BC eval games must be >= 0 (0 = all)");
+  return absl::OkStatus();
+}
+
 absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demonstrations& demos,
                                                const BcOptions& o) {
-  if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
-    return absl::InvalidArgumentError(
-        "BC learning-rate schedule must be constant or cosine, not \"" + o.lr_schedule + "\"");
+  VIPER_RETURN_IF_ERROR(ValidateBcOptions(o));
   auto say = [&](const std::string& s) {
     if (o.progress) o.progress(s);
   };
@@ -168,9 +181,6 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
   for (auto& p : policy->Parameters(o.train_base))
     if (p.requires_grad()) params.push_back(p);
   torch::optim::Adam opt(params, torch::optim::AdamOptions(o.learning_rate));
-  if (o.batch_size < 1) return absl::InvalidArgumentError("BC batch size must be at least 1");
-  if (o.length_group_batches < 0)
-    return absl::InvalidArgumentError("BC length grouping must be 0 (off) or a number of batches");
   Rng rng(o.seed);
   const size_t decisions = demos.steps.size();
   const int64_t steps_per_epoch =

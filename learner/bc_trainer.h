@@ -61,6 +61,11 @@ std::vector<std::vector<size_t>> EpochBatches(const std::vector<rl::StepRecord>&
 // The learning rate of step `step` (0-based) of `total_steps` under options.lr_schedule.
 double BcLearningRate(const BcOptions& options, int64_t step, int64_t total_steps);
 
+// InvalidArgument naming the first bad field: epochs, batch size, learning rate, schedule, length
+// grouping, minutes, LM weight, eval games. TrainBehaviourCloning checks it too; the CLI calls it
+// before loading anything.
+absl::Status ValidateBcOptions(const BcOptions& options);
+
 absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demonstrations& demos,
                                                const BcOptions& options);
 

@@ -2,6 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <functional>
+
 namespace viper::learner {
 namespace {
 
@@ -33,6 +36,27 @@ TEST(BcLearningRateTest, UnknownScheduleIsRefusedBeforeTraining) {
   ASSERT_FALSE(r.ok());
   EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_NE(r.status().message().find("linear"), std::string::npos) << r.status();
+}
+
+TEST(BcOptionsTest, EachBadFieldIsNamed) {
+  EXPECT_TRUE(ValidateBcOptions(BcOptions()).ok());
+  const std::vector<std::pair<std::function<void(BcOptions*)>, std::string>> cases = {
+      {[](BcOptions* o) { o->epochs = 0; }, "epoch"},
+      {[](BcOptions* o) { o->batch_size = 0; }, "batch size"},
+      {[](BcOptions* o) { o->learning_rate = 0; }, "learning rate"},
+      {[](BcOptions* o) { o->learning_rate = std::nan(""); }, "learning rate"},
+      {[](BcOptions* o) { o->length_group_batches = -1; }, "length grouping"},
+      {[](BcOptions* o) { o->minutes = -1; }, "minutes"},
+      {[](BcOptions* o) { o->lm_weight = INFINITY; }, "LM weight"},
+      {[](BcOptions* o) { o->eval_games = -2; }, "eval games"},
+  };
+  for (const auto& [mutate, named] : cases) {
+    BcOptions o;
+    mutate(&o);
+    const auto s = ValidateBcOptions(o);
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << named;
+    EXPECT_NE(s.message().find(named), std::string::npos) << s;
+  }
 }
 
 // Decisions with 1..30 candidates of 2..5 words and prompts of varying length.
