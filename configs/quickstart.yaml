@@ -10,6 +10,9 @@ policy:
   base: runs/quickstart/bc/best   # BC trained the tiny base too: the folder holds base + adapter
   init: runs/quickstart/bc/best
   normalisation: token_mean
+  # Actors sample from softmax(scores / 0.5), and PPO trains that policy; greedy eval ignores it.
+  # From the quickstart BC policy (greedy 0.53): 3 runs at 0.5 ended at 0.59-0.60, 2 at 1.0 at 0.57, 0.61.
+  temperature: 0.5
   perception: caption
 captioner:
   model: runs/captioner

@@ -56,11 +56,14 @@ $VIPER learner bc --policy "$OUT/policy-init" --demos "$OUT/demos" --out "$OUT/b
 stage 9/11 "PPO on the local cluster: captioning service + learner + 2 actors (processes)"
 if [ $SMOKE = 1 ]; then CONFIG=configs/quickstart-smoke.yaml; else CONFIG=configs/quickstart.yaml; fi
 RUN=runs/$(sed -n 's/^  name: *//p' "$CONFIG" | head -1)
+# The sampling temperature PPO trained with (policy.temperature); the sampled rows use it.
+TEMPERATURE=$(sed -n 's/^  temperature: *\([0-9.]*\).*/\1/p' "$CONFIG" | head -1)
+TEMPERATURE=${TEMPERATURE:-1}
 rm -rf "$RUN"   # a fresh PPO run on top of this BC policy (a crashed run resumes if not removed)
 $VIPER cluster --config "$CONFIG"
 PPO_CKPT=$(ls -d "$RUN"/checkpoints/ckpt-* | tail -1)
 $VIPER learner audit --run "$RUN"
-stage 10/11 "evaluation on valid_unseen (greedy; then sampled, mean of 3 draws), laid out like the paper's Table 1"
+stage 10/11 "evaluation on valid_unseen (greedy; then sampled at T = $TEMPERATURE, mean of 3 draws), laid out like the paper's Table 1"
 GAMES=$([ $SMOKE = 1 ] && echo 12 || echo 0)
 DRAWS=$([ $SMOKE = 1 ] && echo 1 || echo "1 2 3")
 # Each eval is one torch thread; two at a time fill the two cores (the stage took 195 s serially).
@@ -72,23 +75,23 @@ EVAL_ARGS=(--captioner "$CAPTIONER" --split valid_unseen --max-games $GAMES --js
   wait $a; wait $b  # each wait returns its eval's status, so set -e sees a failure
   # PPO trains the sampling policy: its success is measured too, over several draws of the sampler.
   for d in $DRAWS; do
-    $VIPER eval --checkpoint "$OUT/bc/best" --name BC "${EVAL_ARGS[@]}" --sample --sample-seed $d \
+    $VIPER eval --checkpoint "$OUT/bc/best" --name BC "${EVAL_ARGS[@]}" --sample --sample-seed $d --temperature $TEMPERATURE \
       > "$OUT/eval_bc_sampled_$d.json" & a=$!
-    $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO "${EVAL_ARGS[@]}" --sample --sample-seed $d \
+    $VIPER eval --checkpoint "$PPO_CKPT" --name BC+PPO "${EVAL_ARGS[@]}" --sample --sample-seed $d --temperature $TEMPERATURE \
       > "$OUT/eval_bc_ppo_sampled_$d.json" & b=$!
     wait $a; wait $b
   done
 } 2>&1
-python3 - "$OUT" $DRAWS <<'PY'
+python3 - "$OUT" "$TEMPERATURE" $DRAWS <<'PY'
 import json, sys
-out, draws = sys.argv[1], sys.argv[2:]
+out, temperature, draws = sys.argv[1], sys.argv[2], sys.argv[3:]
 rows = {}
 for f in ("eval_baselines.json", "eval_bc.json", "eval_bc_ppo.json"):
     rows.update(json.load(open(f"{out}/{f}"))["rows"])
 for stem, name in (("eval_bc_sampled", "BC"), ("eval_bc_ppo_sampled", "BC+PPO")):
     runs = [json.load(open(f"{out}/{stem}_{d}.json"))["rows"][name] for d in draws]
     mean = lambda xs: None if any(x is None for x in xs) else sum(xs) / len(xs)
-    rows[f"{name}, sampled (mean of {len(runs)})"] = {
+    rows[f"{name}, sampled at T = {temperature} (mean of {len(runs)})"] = {
         "average_success": mean([r["average_success"] for r in runs]),
         "per_task": {t: {"success": mean([r["per_task"][t]["success"] for r in runs])} for t in runs[0]["per_task"]}}
 tasks = [("pick_and_place_simple", "Pick"), ("look_at_obj_in_light", "Look"), ("pick_clean_then_place_in_recep", "Clean"),
