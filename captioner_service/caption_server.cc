@@ -276,6 +276,14 @@ int Batcher::RemoveQueued(const Request* request) {
   return removed;
 }
 
+namespace {
+absl::Status QueueFullError(int queued, int capacity, int needed) {
+  return absl::ResourceExhaustedError(absl::StrCat("captioning queue is full (", queued, " of ", capacity,
+                                                   " images queued, this request needs ", needed,
+                                                   "); retry later"));
+}
+}  // namespace
+
 absl::StatusOr<std::vector<std::string>> Batcher::Caption(std::vector<CaptionJob> jobs,
                                                           const CaptionSettings& settings,
                                                           absl::Time deadline,
@@ -300,11 +308,7 @@ absl::StatusOr<std::vector<std::string>> Batcher::Caption(std::vector<CaptionJob
   const absl::Time now = absl::Now();
   if (now >= deadline) return absl::DeadlineExceededError("deadline passed before queueing");
   const int queued = static_cast<int>(queue_.size());
-  if (queued + n > options_.max_queued_images) {
-    return absl::ResourceExhaustedError(
-        absl::StrCat("captioning queue is full (", queued, " of ", options_.max_queued_images,
-                     " images queued, this request needs ", n, "); retry later"));
-  }
+  if (queued + n > options_.max_queued_images) return QueueFullError(queued, options_.max_queued_images, n);
   for (int i = 0; i < n; ++i) queue_.push_back(Pending{request, i, now});
   queued_by_settings_[request->settings_key] += n;
   UpdateQueueDepth();
@@ -568,13 +572,12 @@ absl::Status CaptionService::DoCaption(const grpc::ServerContext& context,
   // Cached images skip the queue; the rest go as one group so they are answered together.
   std::vector<std::string> texts(n);
   std::vector<bool> cached(n, false);
-  std::vector<CaptionJob> jobs;
+  std::vector<std::string> keys(n);
   std::vector<int> job_index;
   for (int i = 0; i < n; ++i) {
-    std::string key;
     if (cache_.capacity() > 0) {
-      key = CaptionCacheKey(images[i], settings, model_id_);
-      if (std::optional<std::string> hit = cache_.Get(key)) {
+      keys[i] = CaptionCacheKey(images[i], settings, model_id_);
+      if (std::optional<std::string> hit = cache_.Get(keys[i])) {
         texts[i] = *std::move(hit);
         cached[i] = true;
         metrics_.cache_hits->Increment();
@@ -582,9 +585,20 @@ absl::Status CaptionService::DoCaption(const grpc::ServerContext& context,
       }
       metrics_.cache_misses->Increment();
     }
-    // Keyed by the image as sent; prepared here, on this request's thread, not in the batch.
-    jobs.push_back(CaptionJob{captioner_->PrepareForBatch(std::move(images[i])), std::move(key)});
     job_index.push_back(i);
+  }
+  // A queue already too full to take the misses refuses now, before they are prepared (a resize
+  // each); the batcher still makes the binding check, since the queue can fill meanwhile.
+  const int misses = static_cast<int>(job_index.size());
+  if (misses > 0) {
+    const int queued = batcher_.queued_images(), capacity = batcher_.options().max_queued_images;
+    if (queued + misses > capacity) return QueueFullError(queued, capacity, misses);
+  }
+  std::vector<CaptionJob> jobs;
+  jobs.reserve(misses);
+  for (int i : job_index) {
+    // Keyed by the image as sent; prepared here, on this request's thread, not in the batch.
+    jobs.push_back(CaptionJob{captioner_->PrepareForBatch(std::move(images[i])), std::move(keys[i])});
   }
   if (!jobs.empty()) {
     VIPER_ASSIGN_OR_RETURN(std::vector<std::string> captioned,

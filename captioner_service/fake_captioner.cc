@@ -99,4 +99,15 @@ int64_t FakeCaptioner::images_captioned() const {
   return images_captioned_;
 }
 
+Image FakeCaptioner::PrepareForBatch(Image image) const {
+  absl::MutexLock lock(&mu_);
+  ++images_prepared_;
+  return image;
+}
+
+int64_t FakeCaptioner::images_prepared() const {
+  absl::MutexLock lock(&mu_);
+  return images_prepared_;
+}
+
 }  // namespace viper::captioner

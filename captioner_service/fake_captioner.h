@@ -41,6 +41,9 @@ class FakeCaptioner final : public Captioner {
 
   absl::StatusOr<std::vector<std::string>> Caption(const std::vector<const Image*>& images,
                                                    const CaptionSettings& settings) override;
+  // Returns the image unchanged and counts it (images_prepared), so tests see which requests
+  // paid for preparation.
+  Image PrepareForBatch(Image image) const override;
   bool SupportsTask(absl::string_view task) const override;
   std::string model_id() const override { return options_.model_id; }
 
@@ -57,6 +60,7 @@ class FakeCaptioner final : public Captioner {
   std::vector<int> batch_sizes() const;
   int64_t calls_started() const;
   int64_t images_captioned() const;
+  int64_t images_prepared() const;
   int largest_batch() const;
 
  private:
@@ -67,6 +71,7 @@ class FakeCaptioner final : public Captioner {
   std::vector<Call> calls_ ABSL_GUARDED_BY(mu_);
   int64_t calls_started_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t images_captioned_ ABSL_GUARDED_BY(mu_) = 0;
+  mutable int64_t images_prepared_ ABSL_GUARDED_BY(mu_) = 0;
   int largest_batch_ ABSL_GUARDED_BY(mu_) = 0;
 };
 

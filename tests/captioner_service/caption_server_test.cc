@@ -260,10 +260,13 @@ TEST_F(CaptionServerTest, FullQueueIsResourceExhaustedAtOnce) {
   });
   while (server_->service().batcher().queued_images() < 4) absl::SleepFor(absl::Milliseconds(2));
   const absl::Time start = absl::Now();
+  const int64_t prepared = fake_->images_prepared();
+  EXPECT_EQ(prepared, 5);
   absl::StatusOr<std::vector<CaptionResult>> refused = Client().Caption({ColourFor(6)}, {});
   EXPECT_LT(absl::Now() - start, absl::Seconds(1));
   EXPECT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
   EXPECT_THAT(refused.status().message(), HasSubstr("queue is full (4 of 4 images queued"));
+  EXPECT_EQ(fake_->images_prepared(), prepared) << "a refused request's frames are not prepared";
   fake_->Resume();
   running.join();
   queued.join();
