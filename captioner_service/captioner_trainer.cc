@@ -6,6 +6,7 @@
 #include <fstream>
 #include <map>
 #include <set>
+#include <thread>
 
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
@@ -55,7 +56,7 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size, 
 
 absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto say = [&](const std::string& s) { if (o.progress) o.progress(s); };
-  if (o.threads > 0) torch::set_num_threads(o.threads);
+  torch::set_num_threads(1);  // see `threads`: the cores are used by data-parallel shards
   const auto t0 = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
   std::error_code ec;
@@ -181,6 +182,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     }
   }
   auto presence = torch::cat({global, cell_targets(grid)}, 1);
+  torch::manual_seed(o.seed);  // the presence heads' initialisation, so a run repeats
   std::vector<torch::Tensor> stage_presence;  // stages first_stage..2
   std::vector<torch::nn::Linear> stage_heads;
   for (int st = first_stage; st < 3; ++st) {
@@ -235,31 +237,36 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   Rng rng(o.seed);
   const double budget_s = o.minutes * 60.0;
   const double train_start = elapsed();
+  const int shards = std::clamp(o.threads, 1, o.batch_size);
   double ema = 0, aux_ema = 0;
-  double t_vision = 0, t_forward = 0, t_backward = 0;  // seconds: vision forward, whole forward, backward + step
-  int step = 0;
-  for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
-    std::vector<int64_t> idx;
-    for (int b = 0; b < o.batch_size; ++b) idx.push_back(static_cast<int64_t>(rng.Uniform(N)));
-    // Decode only up to the batch's longest target (most are far shorter than a room overview).
-    size_t batch_len = 1;
-    for (int64_t i : idx) batch_len = std::max(batch_len, targets[i].size());
+  double t_vision = 0, t_shard = 0, t_step = 0;  // seconds: shard 0's vision forward and forward+backward, whole step
+  // One shard's summed loss, normalised by the whole batch's token and frame counts so that the
+  // shards' losses (and gradients) add up to the batch's.
+  struct ShardResult {
+    double caption = 0, aux = 0;
+    std::vector<torch::Tensor> grads;
+  };
+  auto run_shard = [&](const std::vector<int64_t>& idx, double batch_tokens, bool timed) {
+    ShardResult r;
+    const double t_start = elapsed();
+    // Decode only up to the shard's longest target (most are far shorter than a room overview).
+    size_t shard_len = 1;
+    for (int64_t i : idx) shard_len = std::max(shard_len, targets[i].size());
+    const int64_t n = static_cast<int64_t>(idx.size()), ub = static_cast<int64_t>(shard_len);
     auto index = torch::tensor(idx, torch::kInt64);
-    auto px = pixels->index_select(0, index);
-    const double t_fwd = elapsed();
     std::vector<models::DaViTFeatures> stages;
-    auto image_tokens = model->EncodeImage(px, &stages);
-    t_vision += elapsed() - t_fwd;
-    auto enc = model->EncodeWithImageTokens(image_tokens, prompt_t.expand({o.batch_size, prompt_t.size(1)}));
-    const int64_t ub = static_cast<int64_t>(batch_len);
+    auto image_tokens = model->EncodeImage(pixels->index_select(0, index), &stages);
+    if (timed) t_vision += elapsed() - t_start;
+    auto enc = model->EncodeWithImageTokens(image_tokens, prompt_t.expand({n, prompt_t.size(1)}));
     auto logits = model->DecodeLogits(dec_in.index_select(0, index).narrow(1, 0, ub),
                                       dec_mask.index_select(0, index).narrow(1, 0, ub), enc);
     auto lab = labels.index_select(0, index).narrow(1, 0, ub);
     auto caption_loss = torch::nn::functional::cross_entropy(
-        logits.reshape({-1, logits.size(-1)}), lab.reshape({-1}),
-        torch::nn::functional::CrossEntropyFuncOptions().ignore_index(tc.pad_token_id));
+                            logits.reshape({-1, logits.size(-1)}), lab.reshape({-1}),
+                            torch::nn::functional::CrossEntropyFuncOptions().ignore_index(tc.pad_token_id).reduction(
+                                torch::kSum)) /
+                        batch_tokens;
     auto loss = caption_loss;
-    double aux_l = 0;
     if (o.aux_weight > 0) {
       TORCH_CHECK(image_tokens.size(1) == presence.size(1), "image tokens ", image_tokens.sizes(),
                   " do not match the presence grid ", presence.sizes());
@@ -275,8 +282,52 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       for (size_t h = 0; h < stage_heads.size(); ++h) {
         aux = aux + bce(stage_heads[h](stages[first_stage + h].tokens), stage_presence[h]);
       }
-      aux_l = aux.item<double>();
+      r.aux = aux.item<double>();
       loss = loss + o.aux_weight * aux;
+    }
+    r.caption = caption_loss.item<double>();
+    r.grads = torch::autograd::grad({loss}, params, /*grad_outputs=*/{}, /*retain_graph=*/false,
+                                    /*create_graph=*/false, /*allow_unused=*/true);
+    if (timed) t_shard += elapsed() - t_start;
+    return r;
+  };
+  int step = 0;
+  for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
+    const double t_begin = elapsed();
+    std::vector<int64_t> idx;
+    for (int b = 0; b < o.batch_size; ++b) idx.push_back(static_cast<int64_t>(rng.Uniform(N)));
+    double batch_tokens = 0;
+    for (int64_t i : idx) batch_tokens += targets[i].size();
+    // Data parallelism over the cores: shard s takes every shards-th frame. One intra-op thread
+    // each, since libtorch's own threading gained only 1.24x on two cores (small ops run serially).
+    std::vector<std::vector<int64_t>> shard_idx(shards);
+    for (int b = 0; b < o.batch_size; ++b) shard_idx[b % shards].push_back(idx[b]);
+    std::vector<ShardResult> results(shards);
+    std::vector<std::thread> workers;
+    std::vector<std::string> worker_errors(shards);
+    for (int sh = 1; sh < shards; ++sh) {
+      workers.emplace_back([&, sh] {
+        torch::set_num_threads(1);
+        try {
+          results[sh] = run_shard(shard_idx[sh], batch_tokens, /*timed=*/false);
+        } catch (const std::exception& e) {
+          worker_errors[sh] = e.what();
+        }
+      });
+    }
+    results[0] = run_shard(shard_idx[0], batch_tokens, /*timed=*/true);
+    for (std::thread& w : workers) w.join();
+    for (const std::string& e : worker_errors) {
+      if (!e.empty()) return absl::InternalError(absl::StrCat("captioner training step ", step, ": ", e));
+    }
+    // Gradients summed in shard order, so a run is reproducible for a given shard count.
+    for (size_t p = 0; p < params.size(); ++p) {
+      torch::Tensor g = results[0].grads[p];
+      for (int sh = 1; sh < shards; ++sh) {
+        const torch::Tensor& gs = results[sh].grads[p];
+        if (gs.defined()) g = g.defined() ? g + gs : gs;
+      }
+      params[p].mutable_grad() = g.defined() ? g : torch::zeros_like(params[p]);
     }
     // Linear warm-up, constant, then cosine decay over the last quarter of the time budget (an
     // early decay stalls the model before it learns to read the image).
@@ -286,21 +337,21 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     const double lr = o.learning_rate * std::min(1.0, (step + 1) / 50.0) * decay;
     static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[0].options()).lr(lr);
     static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[1].options()).lr(lr * o.vision_lr_scale);
-    const double t_bwd = elapsed();
-    t_forward += t_bwd - t_fwd;
-    opt.zero_grad();
-    loss.backward();
     torch::nn::utils::clip_grad_norm_(params, 1.0);
     opt.step();
-    t_backward += elapsed() - t_bwd;
-    const double l = caption_loss.item<double>();
+    t_step += elapsed() - t_begin;
+    double l = 0, aux_l = 0;
+    for (const ShardResult& r : results) {
+      l += r.caption;
+      aux_l += r.aux;
+    }
     ema = step == 0 ? l : 0.95 * ema + 0.05 * l;
     aux_ema = step == 0 ? aux_l : 0.95 * aux_ema + 0.05 * aux_l;
     if (step % 50 == 0) {
       say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  lr %.2g  %.1f steps/s  %.0f s  "
-                          "(ms/step: vision fwd %.0f, fwd %.0f, bwd+step %.0f)", step, ema, aux_ema, lr,
-                          (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(),
-                          1e3 * t_vision / (step + 1), 1e3 * t_forward / (step + 1), 1e3 * t_backward / (step + 1)));
+                          "(ms/step %.0f; shard 0 of %d: vision fwd %.0f, fwd+bwd %.0f)", step, ema, aux_ema, lr,
+                          (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(), 1e3 * t_step / (step + 1),
+                          shards, 1e3 * t_vision / (step + 1), 1e3 * t_shard / (step + 1)));
     }
   }
   model->eval();
@@ -312,7 +363,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                          {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate},
                          {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
                          {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
-                         {"vision_strides", o.vision_strides}, {"window_size", o.window_size}};
+                         {"vision_strides", o.vision_strides}, {"window_size", o.window_size},
+                         {"threads", shards}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";
   say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir, elapsed()));
   return absl::OkStatus();

@@ -47,7 +47,10 @@ struct CaptionerTrainOptions {
   int window_size = 6;         // DaViT window attention size
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   uint64_t seed = 1;
-  // torch intra-op threads: on 2 cores shared with other jobs, 2 threads ran 7x slower than 1.
+  // Worker threads: each computes the loss and gradients of 1/threads of every batch with one
+  // intra-op thread, and their gradients are summed in a fixed order (data parallelism: the same
+  // steps as one thread up to float rounding). libtorch's own two threads gained only 1.24x on
+  // two cores, since most of the ops are too small for it to split.
   int threads = 1;
   std::function<void(const std::string&)> progress;  // one line per report
 };

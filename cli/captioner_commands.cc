@@ -55,7 +55,7 @@ int CaptionerTrain(const Args& args) {
               "DaViT patch-embedding strides per stage, comma-separated (Florence-2: 4,2,2,2)");
   p.AddInt("window", d.window_size, "DaViT window attention size");
   p.AddDouble("vision-lr-scale", d.vision_lr_scale, "vision-side learning rate relative to --lr");
-  p.AddInt("threads", d.threads, "torch intra-op threads (1 is faster when the cores are shared)");
+  p.AddInt("threads", d.threads, "data-parallel worker threads, one core each (each takes 1/N of every batch)");
   p.AddInt("max-steps", d.max_steps, "stop after this many steps (the schedule then follows steps)");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;

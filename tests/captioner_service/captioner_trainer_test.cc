@@ -92,5 +92,35 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   std::filesystem::remove_all(dir);
 }
 
+// The shards' losses are normalised by the whole batch and their gradients summed, so two or
+// three worker threads take the same steps as one (up to float summation order), and a run with
+// the same seed repeats exactly (the presence heads are seeded too).
+TEST(CaptionerTrainerTest, DataParallelThreadsTakeTheSameStepsAsOne) {
+  auto train = [](int threads, const std::string& name) {
+    const std::string dir = (std::filesystem::temp_directory_path() / name).string();
+    std::filesystem::remove_all(dir);
+    CaptionerTrainOptions o;
+    o.out_dir = dir;
+    o.max_games = 2;
+    o.max_steps = 3;
+    o.batch_size = 5;  // shards of 3 + 2 and 2 + 2 + 1
+    o.learning_rate = 0.02;  // large, so that a wrong gradient shows in the later steps' losses
+    o.threads = threads;
+    EXPECT_TRUE(TrainTinyCaptioner(o).ok());
+    std::ifstream info(dir + "/training_info.json");
+    auto j = nlohmann::json::parse(info);
+    std::filesystem::remove_all(dir);
+    EXPECT_EQ(j["threads"], threads);
+    return std::make_pair(j["final_loss_ema"].get<double>(), j["final_aux_loss_ema"].get<double>());
+  };
+  const auto one = train(1, "viper_trainer_t1");
+  EXPECT_EQ(train(1, "viper_trainer_t1b"), one);
+  for (int threads : {2, 3}) {
+    const auto sharded = train(threads, "viper_trainer_t" + std::to_string(threads));
+    EXPECT_NEAR(sharded.first, one.first, 1e-6 * one.first) << threads << " threads";
+    EXPECT_NEAR(sharded.second, one.second, 1e-6 * one.second) << threads << " threads";
+  }
+}
+
 }  // namespace
 }  // namespace viper::captioner
