@@ -6,13 +6,13 @@
 #include <fstream>
 #include <map>
 #include <set>
-#include <thread>
 
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "captioner_service/caption_dataset.h"
 #include "captioner_service/florence_captioner.h"
 #include "captioner_service/image_processor.h"
+#include "common/parallel_runner.h"
 #include "common/random.h"
 #include "models/florence2.h"
 #include "models/tokenizer.h"
@@ -59,6 +59,10 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   torch::set_num_threads(1);  // see `threads`: the cores are used by data-parallel shards
   const auto t0 = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
+  if (!(o.decay_fraction > 0 && o.decay_fraction <= 1)) {
+    return absl::InvalidArgumentError(absl::StrCat("decay_fraction must be in (0, 1], got ", o.decay_fraction));
+  }
+  if (o.threads < 1) return absl::InvalidArgumentError(absl::StrCat("threads must be >= 1, got ", o.threads));
   std::error_code ec;
   std::filesystem::create_directories(o.out_dir, ec);
   if (ec) return absl::InvalidArgumentError(absl::StrCat("cannot create ", o.out_dir, ": ", ec.message()));
@@ -239,7 +243,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   const double train_start = elapsed();
   const int shards = std::clamp(o.threads, 1, o.batch_size);
   double ema = 0, aux_ema = 0;
-  double t_vision = 0, t_shard = 0, t_step = 0;  // seconds: shard 0's vision forward and forward+backward, whole step
+  // Seconds: shard 0's vision forward and forward+backward, the optimiser update, the whole step.
+  double t_vision = 0, t_shard = 0, t_update = 0, t_step = 0;
   // One shard's summed loss, normalised by the whole batch's token and frame counts so that the
   // shards' losses (and gradients) add up to the batch's.
   struct ShardResult {
@@ -291,6 +296,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     if (timed) t_shard += elapsed() - t_start;
     return r;
   };
+  ParallelRunner runner(shards, [] { torch::set_num_threads(1); });
   int step = 0;
   for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
     const double t_begin = elapsed();
@@ -298,28 +304,39 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     for (int b = 0; b < o.batch_size; ++b) idx.push_back(static_cast<int64_t>(rng.Uniform(N)));
     double batch_tokens = 0;
     for (int64_t i : idx) batch_tokens += targets[i].size();
-    // Data parallelism over the cores: shard s takes every shards-th frame. One intra-op thread
-    // each, since libtorch's own threading gained only 1.24x on two cores (small ops run serially).
+    // Data parallelism over the cores, one intra-op thread each, since libtorch's own threading
+    // gained only 1.24x on two cores (most ops are too small to split). Each shard decodes up to
+    // its longest target, so shards of similar cost are built longest target first: a frame goes
+    // to the shard whose cost, frames x (kFrameCost + longest target), grows least.
+    constexpr double kFrameCost = 100;  // vision + encoder per frame, in decoder-token units (FLOPs)
+    std::sort(idx.begin(), idx.end(), [&](int64_t a, int64_t b) {
+      return targets[a].size() != targets[b].size() ? targets[a].size() > targets[b].size() : a < b;
+    });
     std::vector<std::vector<int64_t>> shard_idx(shards);
-    for (int b = 0; b < o.batch_size; ++b) shard_idx[b % shards].push_back(idx[b]);
-    std::vector<ShardResult> results(shards);
-    std::vector<std::thread> workers;
-    std::vector<std::string> worker_errors(shards);
-    for (int sh = 1; sh < shards; ++sh) {
-      workers.emplace_back([&, sh] {
-        torch::set_num_threads(1);
-        try {
-          results[sh] = run_shard(shard_idx[sh], batch_tokens, /*timed=*/false);
-        } catch (const std::exception& e) {
-          worker_errors[sh] = e.what();
-        }
-      });
+    for (int64_t i : idx) {
+      int best = 0;
+      double best_cost = 0;
+      for (int sh = 0; sh < shards; ++sh) {
+        const auto& s = shard_idx[sh];
+        const double longest = static_cast<double>(s.empty() ? targets[i].size() : targets[s.front()].size());
+        const double cost = (s.size() + 1) * (kFrameCost + longest);
+        if (sh == 0 || cost < best_cost) best = sh, best_cost = cost;
+      }
+      shard_idx[best].push_back(i);
     }
-    results[0] = run_shard(shard_idx[0], batch_tokens, /*timed=*/true);
-    for (std::thread& w : workers) w.join();
+    std::vector<ShardResult> results(shards);
+    std::vector<std::string> worker_errors(shards);
+    runner.Run([&](int sh) {
+      try {
+        results[sh] = run_shard(shard_idx[sh], batch_tokens, /*timed=*/sh == 0);
+      } catch (const std::exception& e) {
+        worker_errors[sh] = e.what();
+      }
+    });
     for (const std::string& e : worker_errors) {
       if (!e.empty()) return absl::InternalError(absl::StrCat("captioner training step ", step, ": ", e));
     }
+    const double t_update_start = elapsed();
     // Gradients summed in shard order, so a run is reproducible for a given shard count.
     for (size_t p = 0; p < params.size(); ++p) {
       torch::Tensor g = results[0].grads[p];
@@ -329,16 +346,17 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       }
       params[p].mutable_grad() = g.defined() ? g : torch::zeros_like(params[p]);
     }
-    // Linear warm-up, constant, then cosine decay over the last quarter of the time budget (an
-    // early decay stalls the model before it learns to read the image).
+    // Linear warm-up, constant, then cosine decay over the last decay_fraction of the budget.
     const double frac = std::min(1.0, std::max((elapsed() - train_start) / budget_s,
                                                static_cast<double>(step) / o.max_steps));
-    const double decay = frac < 0.75 ? 1.0 : 0.5 * (1 + std::cos(M_PI * (frac - 0.75) / 0.25));
+    const double hold = 1.0 - o.decay_fraction;
+    const double decay = frac < hold ? 1.0 : 0.5 * (1 + std::cos(M_PI * (frac - hold) / o.decay_fraction));
     const double lr = o.learning_rate * std::min(1.0, (step + 1) / 50.0) * decay;
     static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[0].options()).lr(lr);
     static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[1].options()).lr(lr * o.vision_lr_scale);
     torch::nn::utils::clip_grad_norm_(params, 1.0);
     opt.step();
+    t_update += elapsed() - t_update_start;
     t_step += elapsed() - t_begin;
     double l = 0, aux_l = 0;
     for (const ShardResult& r : results) {
@@ -349,9 +367,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     aux_ema = step == 0 ? aux_l : 0.95 * aux_ema + 0.05 * aux_l;
     if (step % 50 == 0) {
       say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  lr %.2g  %.1f steps/s  %.0f s  "
-                          "(ms/step %.0f; shard 0 of %d: vision fwd %.0f, fwd+bwd %.0f)", step, ema, aux_ema, lr,
+                          "(ms/step %.0f: shard 0 of %d vision fwd %.0f, fwd+bwd %.0f; update %.0f)", step, ema, aux_ema, lr,
                           (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(), 1e3 * t_step / (step + 1),
-                          shards, 1e3 * t_vision / (step + 1), 1e3 * t_shard / (step + 1)));
+                          shards, 1e3 * t_vision / (step + 1), 1e3 * t_shard / (step + 1), 1e3 * t_update / (step + 1)));
     }
   }
   model->eval();
@@ -364,7 +382,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                          {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
                          {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
                          {"vision_strides", o.vision_strides}, {"window_size", o.window_size},
-                         {"threads", shards}};
+                         {"threads", shards}, {"decay_fraction", o.decay_fraction}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";
   say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir, elapsed()));
   return absl::OkStatus();

@@ -32,6 +32,8 @@ struct CaptionerTrainOptions {
   double aux_weight = 1.0;
   // The presence loss is dense (per grid cell, from the renderer's entity masks) on the image
   // tokens and on the raw features of DaViT stages aux_first_stage..2 (3 = image tokens only).
+  // The learning rate is held, then decays (cosine) to 0 over this last fraction of the budget.
+  double decay_fraction = 0.25;
   int aux_first_stage = 3;  // 1 (stages 1 and 2 too) did far worse
   // Not kept: an instance-count head (0/1/2/3+ of each type, from the mean token) against the
   // commonest error ("a baseball bat and a tennis racket" for "two baseball bats"): with 4,2,2,1

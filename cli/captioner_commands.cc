@@ -54,6 +54,7 @@ int CaptionerTrain(const Args& args) {
   p.AddString("vision-strides", absl::StrJoin(d.vision_strides, ","),
               "DaViT patch-embedding strides per stage, comma-separated (Florence-2: 4,2,2,2)");
   p.AddInt("window", d.window_size, "DaViT window attention size");
+  p.AddDouble("decay-fraction", d.decay_fraction, "last fraction of the budget over which the learning rate decays to 0");
   p.AddDouble("vision-lr-scale", d.vision_lr_scale, "vision-side learning rate relative to --lr");
   p.AddInt("threads", d.threads, "data-parallel worker threads, one core each (each takes 1/N of every batch)");
   p.AddInt("max-steps", d.max_steps, "stop after this many steps (the schedule then follows steps)");
@@ -69,6 +70,7 @@ int CaptionerTrain(const Args& args) {
   o.seed = static_cast<uint64_t>(p.GetInt("seed"));
   o.aux_weight = p.GetDouble("aux-weight");
   o.vision_lr_scale = p.GetDouble("vision-lr-scale");
+  o.decay_fraction = p.GetDouble("decay-fraction");
   o.aux_first_stage = static_cast<int>(p.GetInt("aux-first-stage"));
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));
   o.threads = static_cast<int>(p.GetInt("threads"));
@@ -88,8 +90,10 @@ int CaptionerTrain(const Args& args) {
     return Fail(absl::InvalidArgumentError("--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
                                            "--vision-strides: four strides >= 1, --window >= 1"));
   }
-  if (o.minutes <= 0 || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
-    return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
+  if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32 || !(o.decay_fraction > 0) ||
+      o.decay_fraction > 1) {
+    return Fail(absl::InvalidArgumentError(
+        "--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32, 0 < --decay-fraction <= 1"));
   }
   o.progress = [](const std::string& line) { std::cout << line << std::endl; };
   if (absl::Status s = captioner::TrainTinyCaptioner(o); !s.ok()) return Fail(s);

@@ -2,6 +2,7 @@ add_library(viper_common
   cli_args.cc
   file_io.cc
   hash.cc
+  parallel_runner.cc
   proc_stats.cc
 )
 target_include_directories(viper_common PUBLIC ${PROJECT_SOURCE_DIR})
