@@ -26,18 +26,18 @@ namespace {
 int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) { return static_cast<int>(f->size()); }
 
 // A tiny Florence-2: the base's four-stage DaViT layout and BART encoder-decoder, small widths.
-models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size, const std::vector<int64_t>& dims,
-                                            const std::vector<int64_t>& depths, const std::vector<int64_t>& strides,
-                                            int window) {
-  models::Florence2Config c = models::TinyFlorence2Config(vocab_size, /*d_model=*/128, /*layers=*/2, /*heads=*/4,
-                                                          /*ffn_dim=*/256, /*window_size=*/window);
+models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerTrainOptions& o) {
+  models::Florence2Config c = models::TinyFlorence2Config(vocab_size, /*d_model=*/128, /*layers=*/2, o.text_heads,
+                                                          /*ffn_dim=*/256, o.window_size);
+  const std::vector<int64_t>& dims = o.vision_dims;
   c.vision.embed_dim = dims;
-  // Heads (and channel groups) of 16 channels, at most 4: {16, 32, 64, 128} -> {1, 2, 4, 4}.
+  // Heads (and channel groups) of vision_head_dim channels, at most 4: with 16, {32, 32, 64, 128}
+  // -> {2, 2, 4, 4}.
   c.vision.num_heads.clear();
-  for (int64_t d : dims) c.vision.num_heads.push_back(std::clamp<int64_t>(d / 16, 1, 4));
+  for (int64_t d : dims) c.vision.num_heads.push_back(std::clamp<int64_t>(d / o.vision_head_dim, 1, 4));
   c.vision.num_groups = c.vision.num_heads;
-  c.vision.depths = depths;
-  c.vision.patch_stride = strides;
+  c.vision.depths = o.vision_depths;
+  c.vision.patch_stride = o.vision_strides;
   c.vision.projection_dim = 128;
   c.text.max_position_embeddings = 128;
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
@@ -48,7 +48,7 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, int image_size, 
   c.text.forced_bos_token_id = 1;
   c.text.forced_eos_token_id = 2;
   c.image_token_id = vocab_size;  // never embedded: image features are scattered, not looked up
-  c.image_height = c.image_width = image_size;
+  c.image_height = c.image_width = o.image_size;
   return c;
 }
 
@@ -61,6 +61,12 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
   if (!(o.decay_fraction > 0 && o.decay_fraction <= 1)) {
     return absl::InvalidArgumentError(absl::StrCat("decay_fraction must be in (0, 1], got ", o.decay_fraction));
+  }
+  if (o.text_heads < 1 || 128 % o.text_heads != 0) {
+    return absl::InvalidArgumentError(absl::StrCat("text_heads must divide the text width 128, got ", o.text_heads));
+  }
+  if (o.vision_head_dim < 1) {
+    return absl::InvalidArgumentError(absl::StrCat("vision_head_dim must be >= 1, got ", o.vision_head_dim));
   }
   if (o.threads < 1) return absl::InvalidArgumentError(absl::StrCat("threads must be >= 1, got ", o.threads));
   std::error_code ec;
@@ -104,8 +110,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
 
   ImageProcessorConfig proc;
   proc.size = o.image_size;
-  models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o.image_size, o.vision_dims, o.vision_depths,
-                                                        o.vision_strides, o.window_size);
+  models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o);
   auto model = models::Florence2ModelImpl::Random(config, o.seed);
   model->SetTrainable(true);
   model->train();
@@ -382,7 +387,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                          {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
                          {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
                          {"vision_strides", o.vision_strides}, {"window_size", o.window_size},
-                         {"threads", shards}, {"decay_fraction", o.decay_fraction}};
+                         {"threads", shards}, {"decay_fraction", o.decay_fraction},
+                         {"text_heads", o.text_heads}, {"vision_head_dim", o.vision_head_dim}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";
   say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir, elapsed()));
   return absl::OkStatus();

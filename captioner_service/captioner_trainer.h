@@ -47,6 +47,8 @@ struct CaptionerTrainOptions {
   // image tokens). A small input keeps more tokens with a stride of 1 in the last stages.
   std::vector<int64_t> vision_strides = {4, 2, 2, 2};
   int window_size = 6;         // DaViT window attention size
+  int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
+  int vision_head_dim = 16;    // DaViT channels per attention head (and per channel group)
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   uint64_t seed = 1;
   // Worker threads: each computes the loss and gradients of 1/threads of every batch with one

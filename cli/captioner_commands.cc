@@ -54,6 +54,8 @@ int CaptionerTrain(const Args& args) {
   p.AddString("vision-strides", absl::StrJoin(d.vision_strides, ","),
               "DaViT patch-embedding strides per stage, comma-separated (Florence-2: 4,2,2,2)");
   p.AddInt("window", d.window_size, "DaViT window attention size");
+  p.AddInt("text-heads", d.text_heads, "attention heads of the text encoder and decoder (must divide 128)");
+  p.AddInt("vision-head-dim", d.vision_head_dim, "DaViT channels per attention head (1 to 4 heads a stage)");
   p.AddDouble("decay-fraction", d.decay_fraction, "last fraction of the budget over which the learning rate decays to 0");
   p.AddDouble("vision-lr-scale", d.vision_lr_scale, "vision-side learning rate relative to --lr");
   p.AddInt("threads", d.threads, "data-parallel worker threads, one core each (each takes 1/N of every batch)");
@@ -75,6 +77,8 @@ int CaptionerTrain(const Args& args) {
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));
   o.threads = static_cast<int>(p.GetInt("threads"));
   o.window_size = static_cast<int>(p.GetInt("window"));
+  o.text_heads = static_cast<int>(p.GetInt("text-heads"));
+  o.vision_head_dim = static_cast<int>(p.GetInt("vision-head-dim"));
   auto int_list = [&](const std::string& flag, int64_t min, std::vector<int64_t>* out) {
     out->clear();
     for (absl::string_view d : absl::StrSplit(p.GetString(flag), ',', absl::SkipEmpty())) {
