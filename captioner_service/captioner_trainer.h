@@ -20,7 +20,8 @@ struct CaptionerTrainOptions {
   double minutes = 9.0;       // wall-clock budget for the optimisation loop
   int max_steps = 1000000;
   int batch_size = 32;
-  // Without the presence loss 2e-3 stalled on the text prior; with it 1.5e-3 and 6e-4 did alike.
+  // Without the presence loss 2e-3 stalled on the text prior; with it 1.5e-3 and 6e-4 did alike,
+  // and 2.5e-3 learnt slower (caption loss 0.63 against 0.30 at step 1,800).
   double learning_rate = 1.5e-3;
   // Train-split games whose frames form the dataset (of 3,553). With 700 (5,423 frames) the model
   // fit the train frames (P 0.91, R 0.94) far better than valid_unseen (0.70, 0.70).
@@ -44,8 +45,11 @@ struct CaptionerTrainOptions {
   std::vector<int64_t> vision_dims = {32, 32, 64, 128};
   std::vector<int64_t> vision_depths = {0, 1, 1, 1};
   // Patch-embedding strides of the four stages; Florence-2's are 4, 2, 2, 2 (768 px -> 24 x 24
-  // image tokens). A small input keeps more tokens with a stride of 1 in the last stages.
-  std::vector<int64_t> vision_strides = {4, 2, 2, 2};
+  // image tokens). At 96 px, a stride of 1 in the last stage keeps 6 x 6 tokens instead of 3 x 3.
+  // In 9 minutes on two cores (two threads): P/R 0.85 / 0.85, 3,981 steps; 4,2,2,2 with libtorch's
+  // own threads had given 0.74 / 0.76 (3,705 steps). Given 27.6 minutes (7,613 steps) 4,2,2,1
+  // reached 0.91 / 0.90.
+  std::vector<int64_t> vision_strides = {4, 2, 2, 1};
   int window_size = 6;         // DaViT window attention size
   int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
   int vision_head_dim = 16;    // DaViT channels per attention head (and per channel group)
@@ -55,7 +59,7 @@ struct CaptionerTrainOptions {
   // intra-op thread, and their gradients are summed in a fixed order (data parallelism: the same
   // steps as one thread up to float rounding). libtorch's own two threads gained only 1.24x on
   // two cores, since most of the ops are too small for it to split.
-  int threads = 1;
+  int threads = 2;
   std::function<void(const std::string&)> progress;  // one line per report
 };
 
