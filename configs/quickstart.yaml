@@ -39,6 +39,9 @@ ppo:
   lambda: 0.99
   learning_rate: 0.002
   target_kl: 0.01
+  # A KL penalty towards the BC policy: without it PPO lowered strong BC policies in greedy play
+  # (0.70 -> 0.66 here, 0.79 -> 0.73-0.75); with 0.2, 0.72 / 0.74 (ckpt 20 / 18) from 0.70.
+  reference_kl_coef: 0.2
 actors:
   count: 2
   envs_per_actor: 4
