@@ -25,9 +25,11 @@ namespace {
 
 int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) { return static_cast<int>(f->size()); }
 
+constexpr int64_t kTextWidth = 128;  // d_model of the tiny BART and the projector's output
+
 // A tiny Florence-2: the base's four-stage DaViT layout and BART encoder-decoder, small widths.
 models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerTrainOptions& o) {
-  models::Florence2Config c = models::TinyFlorence2Config(vocab_size, /*d_model=*/128, /*layers=*/2, o.text_heads,
+  models::Florence2Config c = models::TinyFlorence2Config(vocab_size, kTextWidth, /*layers=*/2, o.text_heads,
                                                           /*ffn_dim=*/256, o.window_size);
   const std::vector<int64_t>& dims = o.vision_dims;
   c.vision.embed_dim = dims;
@@ -38,7 +40,7 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerT
   c.vision.num_groups = c.vision.num_heads;
   c.vision.depths = o.vision_depths;
   c.vision.patch_stride = o.vision_strides;
-  c.vision.projection_dim = 128;
+  c.vision.projection_dim = kTextWidth;
   c.text.max_position_embeddings = 128;
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
   c.text.pad_token_id = 0;
@@ -62,8 +64,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   if (!(o.decay_fraction > 0 && o.decay_fraction <= 1)) {
     return absl::InvalidArgumentError(absl::StrCat("decay_fraction must be in (0, 1], got ", o.decay_fraction));
   }
-  if (o.text_heads < 1 || 128 % o.text_heads != 0) {
-    return absl::InvalidArgumentError(absl::StrCat("text_heads must divide the text width 128, got ", o.text_heads));
+  if (o.text_heads < 1 || kTextWidth % o.text_heads != 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("text_heads must divide the text width ", kTextWidth, ", got ", o.text_heads));
   }
   if (o.vision_head_dim < 1) {
     return absl::InvalidArgumentError(absl::StrCat("vision_head_dim must be >= 1, got ", o.vision_head_dim));
@@ -349,7 +352,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
         const torch::Tensor& gs = results[sh].grads[p];
         if (gs.defined()) g = g.defined() ? g + gs : gs;
       }
-      params[p].mutable_grad() = g.defined() ? g : torch::zeros_like(params[p]);
+      params[p].mutable_grad() = g;  // undefined when no shard used it: AdamW skips it, as before
     }
     // Linear warm-up, constant, then cosine decay over the last decay_fraction of the budget.
     const double frac = std::min(1.0, std::max((elapsed() - train_start) / budget_s,

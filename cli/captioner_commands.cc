@@ -94,10 +94,9 @@ int CaptionerTrain(const Args& args) {
     return Fail(absl::InvalidArgumentError("--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
                                            "--vision-strides: four strides >= 1, --window >= 1"));
   }
-  if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32 || !(o.decay_fraction > 0) ||
-      o.decay_fraction > 1) {
-    return Fail(absl::InvalidArgumentError(
-        "--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32, 0 < --decay-fraction <= 1"));
+  // decay_fraction, text_heads, vision_head_dim and threads are checked by TrainTinyCaptioner first.
+  if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
+    return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
   }
   o.progress = [](const std::string& line) { std::cout << line << std::endl; };
   if (absl::Status s = captioner::TrainTinyCaptioner(o); !s.ok()) return Fail(s);
