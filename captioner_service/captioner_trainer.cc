@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <memory>
 #include <set>
 
 #include "absl/strings/str_format.h"
@@ -14,6 +15,7 @@
 #include "captioner_service/image_processor.h"
 #include "common/parallel_runner.h"
 #include "common/random.h"
+#include "models/flat_parameters.h"
 #include "models/florence2.h"
 #include "models/tokenizer.h"
 #include "models/wordlevel_builder.h"
@@ -55,6 +57,34 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerT
 }
 
 }  // namespace
+
+std::vector<size_t> DecoderLengthRuns(const std::vector<size_t>& lengths, double pass_cost) {
+  if (lengths.empty()) return {};
+  const size_t n = lengths.size();
+  for (size_t i = 1; i < n; ++i) TORCH_CHECK(lengths[i] <= lengths[i - 1], "DecoderLengthRuns: lengths not longest first");
+  constexpr int kMaxRuns = 3;
+  constexpr double kInf = 1e300;
+  // best[k][i]: cost of the first i frames in k runs; from[k][i]: where the last of them starts.
+  std::vector<std::vector<double>> best(kMaxRuns + 1, std::vector<double>(n + 1, kInf));
+  std::vector<std::vector<size_t>> from(kMaxRuns + 1, std::vector<size_t>(n + 1, 0));
+  best[0][0] = 0;
+  for (int k = 1; k <= kMaxRuns; ++k) {
+    for (size_t i = 1; i <= n; ++i) {
+      for (size_t a = 0; a < i; ++a) {
+        if (best[k - 1][a] >= kInf) continue;
+        const double c = best[k - 1][a] + static_cast<double>(i - a) * lengths[a] + pass_cost;
+        if (c < best[k][i]) best[k][i] = c, from[k][i] = a;
+      }
+    }
+  }
+  int runs = 1;
+  for (int k = 2; k <= kMaxRuns; ++k) {
+    if (best[k][n] < best[runs][n]) runs = k;
+  }
+  std::vector<size_t> starts(runs);
+  for (size_t i = n, k = runs; k > 0; --k) i = starts[k - 1] = from[k][i];
+  return starts;
+}
 
 absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto say = [&](const std::string& s) { if (o.progress) o.progress(s); };
@@ -119,10 +149,32 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   model->train();
 
   // Pixels once for all frames; targets as [bos] words [eos], decoder input shifted right.
-  std::vector<const Image*> ptrs;
-  for (const auto& ex : *frames) ptrs.push_back(&ex.image);
-  auto pixels = PreprocessImages(ptrs, proc);
-  if (!pixels.ok()) return pixels.status();
+  // The worker threads of the data-parallel steps (below); first they resize the frames, each a
+  // contiguous part (14 s on one thread for ~18,000 frames).
+  const int shards = std::clamp(o.threads, 1, o.batch_size);
+  ParallelRunner runner(shards, [] { torch::set_num_threads(1); });
+  absl::StatusOr<torch::Tensor> pixels;
+  {
+    std::vector<absl::StatusOr<torch::Tensor>> parts(shards, absl::InternalError("not run"));
+    const size_t per_part = (frames->size() + shards - 1) / shards;
+    runner.Run([&](int part) {
+      std::vector<const Image*> ptrs;
+      for (size_t i = part * per_part; i < std::min(frames->size(), (part + 1) * per_part); ++i) {
+        ptrs.push_back(&(*frames)[i].image);
+      }
+      try {
+        parts[part] = PreprocessImages(ptrs, proc);
+      } catch (const std::exception& e) {
+        parts[part] = absl::InternalError(absl::StrCat("preprocessing frames: ", e.what()));
+      }
+    });
+    std::vector<torch::Tensor> tensors;
+    for (auto& part : parts) {
+      if (!part.ok()) return part.status();
+      tensors.push_back(*std::move(part));
+    }
+    pixels = torch::cat(tensors);
+  }
   for (auto& ex : *frames) std::string().swap(ex.image.rgb);  // 270 KB a frame, no longer needed
   say(absl::StrFormat("captioner: preprocessed %d frames to %dx%d (%.0f s)", N_frames(frames), o.image_size,
                       o.image_size, elapsed()));
@@ -218,38 +270,41 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   // Two groups: the text model, and the vision side (tower, projector, presence head), which may
   // take a larger learning rate.
   std::vector<torch::Tensor> params, text_params, vision_params;
-  std::set<const void*> vision_set;
+  std::vector<bool> is_vision;  // per entry of params
+  std::set<const void*> vision_set, listed;
   for (const auto& [name, t] : model->NamedTensors()) {
     if (name.find("vision_tower") != std::string::npos || name.find("multi_modal_projector") != std::string::npos) {
       vision_set.insert(t.unsafeGetTensorImpl());
     }
   }
   for (auto& p : model->parameters()) {
-    if (!p.requires_grad()) continue;
+    if (!p.requires_grad() || !listed.insert(p.unsafeGetTensorImpl()).second) continue;  // tied: once
     params.push_back(p);
-    (vision_set.count(p.unsafeGetTensorImpl()) ? vision_params : text_params).push_back(p);
+    is_vision.push_back(vision_set.count(p.unsafeGetTensorImpl()) > 0);
+    (is_vision.back() ? vision_params : text_params).push_back(p);
   }
   if (o.aux_weight > 0) {
     std::vector<torch::Tensor> head_params = aux_head->parameters();
     for (auto& h : stage_heads) for (auto& p : h->parameters()) head_params.push_back(p);
     for (auto& p : head_params) {
       params.push_back(p);
+      is_vision.push_back(true);
       vision_params.push_back(p);
     }
   }
   say(absl::StrFormat("captioner: %d text and %d vision-side parameters", [&] {
     int64_t n = 0; for (auto& p : text_params) n += p.numel(); return n; }(), [&] {
     int64_t n = 0; for (auto& p : vision_params) n += p.numel(); return n; }()));
-  std::vector<torch::optim::OptimizerParamGroup> groups;
-  groups.emplace_back(text_params, std::make_unique<torch::optim::AdamWOptions>(
-                                       torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
-  groups.emplace_back(vision_params, std::make_unique<torch::optim::AdamWOptions>(
-                                         torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
-  torch::optim::AdamW opt(std::move(groups), torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
+  // Two optimiser groups, the text model and the vision side (tower, projector, presence heads),
+  // which may take a larger learning rate. Each is one flat buffer (see FlatParameters), made after
+  // the first step, when the parameters that get no gradient are known: they are left out, as
+  // AdamW skipped them before.
+  std::vector<std::vector<size_t>> group_members(2);  // indices into params
+  std::vector<std::unique_ptr<models::FlatParameters>> flat_groups;
+  std::unique_ptr<torch::optim::AdamW> opt;
   Rng rng(o.seed);
   const double budget_s = o.minutes * 60.0;
   const double train_start = elapsed();
-  const int shards = std::clamp(o.threads, 1, o.batch_size);
   double ema = 0, aux_ema = 0;
   // Seconds: shard 0's vision forward and forward+backward, the optimiser update, the whole step.
   double t_vision = 0, t_shard = 0, t_update = 0, t_step = 0;
@@ -262,24 +317,39 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto run_shard = [&](const std::vector<int64_t>& idx, double batch_tokens, bool timed) {
     ShardResult r;
     const double t_start = elapsed();
-    // Decode only up to the shard's longest target (most are far shorter than a room overview).
-    size_t shard_len = 1;
-    for (int64_t i : idx) shard_len = std::max(shard_len, targets[i].size());
-    const int64_t n = static_cast<int64_t>(idx.size()), ub = static_cast<int64_t>(shard_len);
-    auto index = torch::tensor(idx, torch::kInt64);
+    // Longest target first, for the decoder runs below.
+    std::vector<int64_t> order = idx;
+    std::stable_sort(order.begin(), order.end(),
+                     [&](int64_t a, int64_t b) { return targets[a].size() > targets[b].size(); });
+    const int64_t n = static_cast<int64_t>(order.size());
+    auto index = torch::tensor(order, torch::kInt64);
+    torch::Tensor loss, caption_loss;
     std::vector<models::DaViTFeatures> stages;
     auto image_tokens = model->EncodeImage(pixels->index_select(0, index), &stages);
     if (timed) t_vision += elapsed() - t_start;
     auto enc = model->EncodeWithImageTokens(image_tokens, prompt_t.expand({n, prompt_t.size(1)}));
-    auto logits = model->DecodeLogits(dec_in.index_select(0, index).narrow(1, 0, ub),
-                                      dec_mask.index_select(0, index).narrow(1, 0, ub), enc);
-    auto lab = labels.index_select(0, index).narrow(1, 0, ub);
-    auto caption_loss = torch::nn::functional::cross_entropy(
-                            logits.reshape({-1, logits.size(-1)}), lab.reshape({-1}),
-                            torch::nn::functional::CrossEntropyFuncOptions().ignore_index(tc.pad_token_id).reduction(
-                                torch::kSum)) /
-                        batch_tokens;
-    auto loss = caption_loss;
+    // The decoder runs over consecutive runs of frames, each only as long as its longest target
+    // (the same loss as one padded pass: padding is masked). A pass costs about as much as 48
+    // target tokens of padding.
+    std::vector<size_t> lengths;
+    for (int64_t i : order) lengths.push_back(targets[i].size());
+    const std::vector<size_t> starts = DecoderLengthRuns(lengths, /*pass_cost=*/48);
+    for (size_t g = 0; g < starts.size(); ++g) {
+      const int64_t a = static_cast<int64_t>(starts[g]);
+      const int64_t rows = (g + 1 < starts.size() ? static_cast<int64_t>(starts[g + 1]) : n) - a;
+      const int64_t ub = static_cast<int64_t>(lengths[a]);
+      auto run = index.narrow(0, a, rows);
+      models::Florence2ModelImpl::EncoderOutput part{enc.hidden.narrow(0, a, rows), enc.mask.narrow(0, a, rows)};
+      auto logits = model->DecodeLogits(dec_in.index_select(0, run).narrow(1, 0, ub),
+                                        dec_mask.index_select(0, run).narrow(1, 0, ub), part);
+      auto lab = labels.index_select(0, run).narrow(1, 0, ub);
+      auto ce = torch::nn::functional::cross_entropy(
+          logits.reshape({-1, logits.size(-1)}), lab.reshape({-1}),
+          torch::nn::functional::CrossEntropyFuncOptions().ignore_index(tc.pad_token_id).reduction(torch::kSum));
+      caption_loss = caption_loss.defined() ? caption_loss + ce : ce;
+    }
+    caption_loss = caption_loss / batch_tokens;
+    loss = caption_loss;
     if (o.aux_weight > 0) {
       TORCH_CHECK(image_tokens.size(1) == presence.size(1), "image tokens ", image_tokens.sizes(),
                   " do not match the presence grid ", presence.sizes());
@@ -304,7 +374,6 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     if (timed) t_shard += elapsed() - t_start;
     return r;
   };
-  ParallelRunner runner(shards, [] { torch::set_num_threads(1); });
   int step = 0;
   for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
     const double t_begin = elapsed();
@@ -345,14 +414,37 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       if (!e.empty()) return absl::InternalError(absl::StrCat("captioner training step ", step, ": ", e));
     }
     const double t_update_start = elapsed();
-    // Gradients summed in shard order, so a run is reproducible for a given shard count.
-    for (size_t p = 0; p < params.size(); ++p) {
-      torch::Tensor g = results[0].grads[p];
-      for (int sh = 1; sh < shards; ++sh) {
-        const torch::Tensor& gs = results[sh].grads[p];
-        if (gs.defined()) g = g.defined() ? g + gs : gs;
+    if (!opt) {
+      for (size_t p = 0; p < params.size(); ++p) {
+        bool used = false;
+        for (const ShardResult& r : results) used = used || r.grads[p].defined();
+        if (used) group_members[is_vision[p] ? 1 : 0].push_back(p);
       }
-      params[p].mutable_grad() = g;  // undefined when no shard used it: AdamW skips it, as before
+      std::vector<torch::optim::OptimizerParamGroup> groups;
+      for (const auto& members : group_members) {
+        if (members.empty()) return absl::InternalError("captioner training: an optimiser group got no gradient");
+        std::vector<torch::Tensor> group_params;
+        for (size_t p : members) group_params.push_back(params[p]);
+        flat_groups.push_back(std::make_unique<models::FlatParameters>(group_params));
+        groups.emplace_back(std::vector<torch::Tensor>{flat_groups.back()->buffer()},
+                            std::make_unique<torch::optim::AdamWOptions>(
+                                torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
+      }
+      opt = std::make_unique<torch::optim::AdamW>(std::move(groups),
+                                                  torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
+    }
+    // Gradients summed in shard order, so a run is reproducible for a given shard count.
+    std::vector<torch::Tensor> buffers;
+    for (size_t g = 0; g < flat_groups.size(); ++g) {
+      torch::Tensor sum;
+      for (const ShardResult& r : results) {
+        std::vector<torch::Tensor> grads;
+        for (size_t p : group_members[g]) grads.push_back(r.grads[p]);
+        torch::Tensor flat = flat_groups[g]->Flatten(grads);
+        sum = sum.defined() ? sum.add_(flat) : flat;
+      }
+      flat_groups[g]->buffer().mutable_grad() = sum;
+      buffers.push_back(flat_groups[g]->buffer());
     }
     // Linear warm-up, constant, then cosine decay over the last decay_fraction of the budget.
     const double frac = std::min(1.0, std::max((elapsed() - train_start) / budget_s,
@@ -360,10 +452,10 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     const double hold = 1.0 - o.decay_fraction;
     const double decay = frac < hold ? 1.0 : 0.5 * (1 + std::cos(M_PI * (frac - hold) / o.decay_fraction));
     const double lr = o.learning_rate * std::min(1.0, (step + 1) / 50.0) * decay;
-    static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[0].options()).lr(lr);
-    static_cast<torch::optim::AdamWOptions&>(opt.param_groups()[1].options()).lr(lr * o.vision_lr_scale);
-    torch::nn::utils::clip_grad_norm_(params, 1.0);
-    opt.step();
+    static_cast<torch::optim::AdamWOptions&>(opt->param_groups()[0].options()).lr(lr);
+    static_cast<torch::optim::AdamWOptions&>(opt->param_groups()[1].options()).lr(lr * o.vision_lr_scale);
+    torch::nn::utils::clip_grad_norm_(buffers, 1.0);
+    opt->step();
     t_update += elapsed() - t_update_start;
     t_step += elapsed() - t_begin;
     double l = 0, aux_l = 0;

@@ -60,9 +60,20 @@ struct CaptionerTrainOptions {
   // steps as one thread up to float rounding). libtorch's own two threads gained only 1.24x on
   // two cores, since most of the ops are too small for it to split.
   int threads = 2;
+  // Not kept: bf16 autocast (oneDNN; this CPU has AVX512-BF16). A linear layer of this size ran
+  // ~4x faster, but a two-thread step only ~5% (120 against 127 ms): the many small elementwise
+  // ops stay. In 9 minutes it took 4,460 steps and reached P/R 0.84 / 0.83, below float32's
+  // 0.85 / 0.85 in 3,981; with the decoder runs' varying shapes, oneDNN's kernel creation
+  // failed (std::bad_array_new_length) when two threads created kernels at once.
   std::function<void(const std::string&)> progress;  // one line per report
 };
 
 absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& options);
+
+// Frames sorted by target length, longest first, split into at most three consecutive runs that
+// the trainer decodes separately, each padded only to its own longest target (the longest is
+// often ~3x the mean). Minimises frames x longest summed over runs plus pass_cost per run; returns
+// the runs' starts (empty for no frames).
+std::vector<size_t> DecoderLengthRuns(const std::vector<size_t>& lengths, double pass_cost);
 
 }  // namespace viper::captioner

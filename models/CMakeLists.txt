@@ -9,6 +9,7 @@ add_library(viper_models
   davit.cc
   florence2.cc
   florence2_config.cc
+  flat_parameters.cc
   generation.cc
   integrated_gradients.cc
   kv_cache.cc

@@ -19,7 +19,7 @@ torch::Tensor Softmax(const torch::Tensor& scores) {
 }
 
 torch::Tensor LayerNorm(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b) {
-  return torch::layer_norm(x, {x.size(-1)}, w, b, kLayerNormEps);
+  return torch::layer_norm(x.to(w.scalar_type()), {x.size(-1)}, w, b, kLayerNormEps);
 }
 
 // LayerNorm over the channels of an NCHW map.

@@ -122,5 +122,18 @@ TEST(CaptionerTrainerTest, DataParallelThreadsTakeTheSameStepsAsOne) {
   }
 }
 
+TEST(CaptionerTrainerTest, DecoderRunsSplitOffLongTargetsWhenPaddingCostsMoreThanAPass) {
+  EXPECT_TRUE(DecoderLengthRuns({}, 48).empty());
+  EXPECT_EQ(DecoderLengthRuns({20, 20, 19, 19}, 48), (std::vector<size_t>{0}));  // little padding
+  // One 60-token room overview among short captions: 16 x 60 = 960 padded against 60 + 15 x 14 +
+  // one more pass.
+  std::vector<size_t> lengths = {60};
+  for (int i = 0; i < 15; ++i) lengths.push_back(14);
+  EXPECT_EQ(DecoderLengthRuns(lengths, 48), (std::vector<size_t>{0, 1}));
+  EXPECT_EQ(DecoderLengthRuns(lengths, 5000), (std::vector<size_t>{0}));  // a pass dearer than padding
+  EXPECT_EQ(DecoderLengthRuns({60, 60, 30, 30, 30, 30, 10, 10, 10, 10, 10, 10}, 10), (std::vector<size_t>{0, 2, 6}));
+  EXPECT_THROW(DecoderLengthRuns({10, 20}, 48), c10::Error);
+}
+
 }  // namespace
 }  // namespace viper::captioner

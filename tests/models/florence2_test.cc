@@ -9,6 +9,8 @@
 #include <fstream>
 #include <sstream>
 
+#include <ATen/autocast_mode.h>
+
 #include "absl/strings/str_cat.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
@@ -528,6 +530,39 @@ TEST(Florence2Test, LoadsInBFloat16CloseToFloat32) {
   EXPECT_EQ(b.scalar_type(), torch::kBFloat16);
   EXPECT_LT(MaxDiff(a, b), 0.1 * a.abs().max().item<double>() + 0.05);
   std::filesystem::remove_all(dir);
+}
+
+// Float32 weights under CPU autocast (bf16 matmuls and convolutions, as the tiny captioner's
+// trainer runs): layer norms see bfloat16 inputs with float32 weights, which they must cast.
+TEST(Florence2Test, RunsUnderBFloat16AutocastCloseToFloat32AndDifferentiably) {
+  auto m = TinyModel(26);
+  m->SetTrainable(true);
+  auto pixels = RandomPixels(2, 64, 64, 27);
+  auto ids = Ids({{0, 17, 23, 2}, {0, 17, 23, 2}});
+  auto dec = Ids({{2, 0, 44, 45}, {2, 0, 46, 2}});
+  torch::Tensor a, b;
+  {
+    torch::NoGradGuard no_grad;
+    a = m->DecodeLogits(dec, {}, m->Encode(pixels, ids));
+  }
+  at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
+  at::autocast::set_cpu_enabled(true);
+  try {
+    b = m->DecodeLogits(dec, {}, m->Encode(pixels, ids));
+  } catch (const c10::Error& e) {
+    at::autocast::set_cpu_enabled(false);
+    FAIL() << e.what_without_backtrace();
+  }
+  at::autocast::set_cpu_enabled(false);
+  at::autocast::clear_cache();
+  EXPECT_EQ(b.scalar_type(), torch::kBFloat16);  // the output head ran in bf16
+  EXPECT_LT(MaxDiff(a, b.to(torch::kFloat32)), 0.1 * a.abs().max().item<double>() + 0.05);
+  b.to(torch::kFloat32).logsumexp(-1).sum().backward();
+  for (const auto& p : m->parameters()) {
+    if (!p.grad().defined()) continue;
+    EXPECT_EQ(p.grad().scalar_type(), torch::kFloat32);  // float32 weights get float32 gradients
+  }
+  EXPECT_TRUE(m->parameters()[0].grad().defined());
 }
 
 // ------------------------------------------------------------------------------------------------
