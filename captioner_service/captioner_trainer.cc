@@ -150,30 +150,28 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
 
   // Pixels once for all frames; targets as [bos] words [eos], decoder input shifted right.
   // The worker threads of the data-parallel steps (below); first they resize the frames, each a
-  // contiguous part (14 s on one thread for ~18,000 frames).
+  // contiguous part (13 s on one thread for 13,861 frames).
   const int shards = std::clamp(o.threads, 1, o.batch_size);
   ParallelRunner runner(shards, [] { torch::set_num_threads(1); });
-  absl::StatusOr<torch::Tensor> pixels;
+  // One tensor, each thread filling its own rows.
+  torch::Tensor pixels = torch::empty({static_cast<int64_t>(frames->size()), 3, proc.size, proc.size});
   {
-    std::vector<absl::StatusOr<torch::Tensor>> parts(shards, absl::InternalError("not run"));
+    std::vector<absl::Status> part_status(shards);
     const size_t per_part = (frames->size() + shards - 1) / shards;
     runner.Run([&](int part) {
+      const size_t begin = std::min(frames->size(), part * per_part);
+      const size_t end = std::min(frames->size(), begin + per_part);
       std::vector<const Image*> ptrs;
-      for (size_t i = part * per_part; i < std::min(frames->size(), (part + 1) * per_part); ++i) {
-        ptrs.push_back(&(*frames)[i].image);
-      }
+      for (size_t i = begin; i < end; ++i) ptrs.push_back(&(*frames)[i].image);
       try {
-        parts[part] = PreprocessImages(ptrs, proc);
+        part_status[part] = PreprocessImagesInto(ptrs, proc, pixels.narrow(0, begin, end - begin));
       } catch (const std::exception& e) {
-        parts[part] = absl::InternalError(absl::StrCat("preprocessing frames: ", e.what()));
+        part_status[part] = absl::InternalError(absl::StrCat("preprocessing frames: ", e.what()));
       }
     });
-    std::vector<torch::Tensor> tensors;
-    for (auto& part : parts) {
-      if (!part.ok()) return part.status();
-      tensors.push_back(*std::move(part));
+    for (const absl::Status& st : part_status) {
+      if (!st.ok()) return st;
     }
-    pixels = torch::cat(tensors);
   }
   for (auto& ex : *frames) std::string().swap(ex.image.rgb);  // 270 KB a frame, no longer needed
   say(absl::StrFormat("captioner: preprocessed %d frames to %dx%d (%.0f s)", N_frames(frames), o.image_size,
@@ -301,6 +299,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   // AdamW skipped them before.
   std::vector<std::vector<size_t>> group_members(2);  // indices into params
   std::vector<std::unique_ptr<models::FlatParameters>> flat_groups;
+  // [group][shard]: each shard's gradients laid out like its group's buffer, reused every step.
+  std::vector<std::vector<torch::Tensor>> shard_grads;
   std::unique_ptr<torch::optim::AdamW> opt;
   Rng rng(o.seed);
   const double budget_s = o.minutes * 60.0;
@@ -325,7 +325,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     auto index = torch::tensor(order, torch::kInt64);
     torch::Tensor loss, caption_loss;
     std::vector<models::DaViTFeatures> stages;
-    auto image_tokens = model->EncodeImage(pixels->index_select(0, index), &stages);
+    auto image_tokens = model->EncodeImage(pixels.index_select(0, index), &stages);
     if (timed) t_vision += elapsed() - t_start;
     auto enc = model->EncodeWithImageTokens(image_tokens, prompt_t.expand({n, prompt_t.size(1)}));
     // The decoder runs over consecutive runs of frames, each only as long as its longest target
@@ -374,6 +374,13 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     if (timed) t_shard += elapsed() - t_start;
     return r;
   };
+  auto flatten_shard = [&](int sh, const ShardResult& r) {
+    for (size_t g = 0; g < flat_groups.size(); ++g) {
+      std::vector<torch::Tensor> grads;
+      for (size_t p : group_members[g]) grads.push_back(r.grads[p]);
+      flat_groups[g]->FlattenInto(grads, shard_grads[g][sh]);
+    }
+  };
   int step = 0;
   for (; step < o.max_steps && elapsed() - train_start < budget_s; ++step) {
     const double t_begin = elapsed();
@@ -406,6 +413,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     runner.Run([&](int sh) {
       try {
         results[sh] = run_shard(shard_idx[sh], batch_tokens, /*timed=*/sh == 0);
+        if (!flat_groups.empty()) flatten_shard(sh, results[sh]);  // from step 1 on, in parallel
       } catch (const std::exception& e) {
         worker_errors[sh] = e.what();
       }
@@ -426,23 +434,21 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
         std::vector<torch::Tensor> group_params;
         for (size_t p : members) group_params.push_back(params[p]);
         flat_groups.push_back(std::make_unique<models::FlatParameters>(group_params));
+        shard_grads.emplace_back();
+        for (int sh = 0; sh < shards; ++sh) shard_grads.back().push_back(torch::empty({flat_groups.back()->numel()}));
         groups.emplace_back(std::vector<torch::Tensor>{flat_groups.back()->buffer()},
                             std::make_unique<torch::optim::AdamWOptions>(
                                 torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01)));
       }
       opt = std::make_unique<torch::optim::AdamW>(std::move(groups),
                                                   torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
+      for (int sh = 0; sh < shards; ++sh) flatten_shard(sh, results[sh]);
     }
     // Gradients summed in shard order, so a run is reproducible for a given shard count.
     std::vector<torch::Tensor> buffers;
     for (size_t g = 0; g < flat_groups.size(); ++g) {
-      torch::Tensor sum;
-      for (const ShardResult& r : results) {
-        std::vector<torch::Tensor> grads;
-        for (size_t p : group_members[g]) grads.push_back(r.grads[p]);
-        torch::Tensor flat = flat_groups[g]->Flatten(grads);
-        sum = sum.defined() ? sum.add_(flat) : flat;
-      }
+      torch::Tensor& sum = shard_grads[g][0];
+      for (int sh = 1; sh < shards; ++sh) sum.add_(shard_grads[g][sh]);
       flat_groups[g]->buffer().mutable_grad() = sum;
       buffers.push_back(flat_groups[g]->buffer());
     }

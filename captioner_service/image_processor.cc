@@ -69,8 +69,20 @@ absl::Status WriteImageProcessorConfig(const ImageProcessorConfig& config, const
 
 absl::StatusOr<torch::Tensor> PreprocessImages(const std::vector<const Image*>& images,
                                                const ImageProcessorConfig& config) {
+  auto out = torch::empty({static_cast<int64_t>(images.size()), 3, config.size, config.size}, torch::kFloat32);
+  if (absl::Status st = PreprocessImagesInto(images, config, out); !st.ok()) return st;
+  return out;
+}
+
+absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const ImageProcessorConfig& config,
+                                  torch::Tensor out) {
   const int s = config.size;
-  auto out = torch::empty({static_cast<int64_t>(images.size()), 3, s, s}, torch::kFloat32);
+  if (out.dim() != 4 || out.size(0) != static_cast<int64_t>(images.size()) || out.size(1) != 3 || out.size(2) != s ||
+      out.size(3) != s || out.scalar_type() != torch::kFloat32) {
+    return absl::InvalidArgumentError(absl::StrCat("PreprocessImagesInto: output ", out.toString(), " ",
+                                                   c10::str(out.sizes()), " for ", images.size(), " images of ", s,
+                                                   "x", s));
+  }
   // Built once per batch, not per image: this runs for every frame the service captions.
   const auto mean = torch::tensor({config.mean[0], config.mean[1], config.mean[2]});
   const auto stdv = torch::tensor({config.std[0], config.std[1], config.std[2]});
@@ -90,7 +102,7 @@ absl::StatusOr<torch::Tensor> PreprocessImages(const std::vector<const Image*>& 
                  .div_(255.0f);
     out[i] = ((t - mean) / stdv).permute({2, 0, 1});
   }
-  return out;
+  return absl::OkStatus();
 }
 
 }  // namespace viper::captioner

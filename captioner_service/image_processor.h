@@ -25,5 +25,9 @@ absl::Status WriteImageProcessorConfig(const ImageProcessorConfig& config, const
 // [B, 3, size, size] float32 pixels for B decoded RGB images.
 absl::StatusOr<torch::Tensor> PreprocessImages(const std::vector<const Image*>& images,
                                                const ImageProcessorConfig& config);
+// The same into `out` ([B, 3, size, size] float32, e.g. a slice of a larger batch), so that
+// threads can fill parts of one tensor without a copy.
+absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const ImageProcessorConfig& config,
+                                  torch::Tensor out);
 
 }  // namespace viper::captioner

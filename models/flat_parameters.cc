@@ -30,8 +30,16 @@ FlatParameters::FlatParameters(const std::vector<torch::Tensor>& params) {
 }
 
 torch::Tensor FlatParameters::Flatten(const std::vector<torch::Tensor>& grads) const {
+  torch::Tensor out = torch::empty({numel()}, buffer_.options());
+  FlattenInto(grads, out);
+  return out;
+}
+
+void FlatParameters::FlattenInto(const std::vector<torch::Tensor>& grads, torch::Tensor& out) const {
   TORCH_CHECK(grads.size() == params_.size(), "FlatParameters: ", grads.size(), " gradients for ", params_.size(),
               " parameters");
+  TORCH_CHECK(out.dim() == 1 && out.numel() == numel() && out.scalar_type() == torch::kFloat32,
+              "FlatParameters: output ", out.sizes(), " ", out.scalar_type(), " for ", numel(), " float32 values");
   std::vector<torch::Tensor> pieces;
   pieces.reserve(grads.size());
   for (size_t i = 0; i < grads.size(); ++i) {
@@ -44,8 +52,7 @@ torch::Tensor FlatParameters::Flatten(const std::vector<torch::Tensor>& grads) c
                 " elements, its parameter ", params_[i].numel());
     pieces.push_back(g.reshape(-1).to(torch::kFloat32));
   }
-  if (pieces.empty()) return torch::zeros({0}, buffer_.options());
-  return torch::cat(pieces);
+  if (!pieces.empty()) torch::cat_out(out, pieces, 0);
 }
 
 }  // namespace viper::models

@@ -25,6 +25,8 @@ class FlatParameters {
   // Gradients for params(), in that order (undefined: the parameter was unused, zero), laid out
   // like buffer().
   torch::Tensor Flatten(const std::vector<torch::Tensor>& grads) const;
+  // The same into `out` ([numel()] float32, reused across steps: no new buffer per step).
+  void FlattenInto(const std::vector<torch::Tensor>& grads, torch::Tensor& out) const;
 
  private:
   torch::Tensor buffer_;

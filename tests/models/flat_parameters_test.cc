@@ -66,6 +66,11 @@ TEST(FlatParametersTest, TiedTensorGetsOneSliceAndUnusedGradientsAreZero) {
   EXPECT_EQ(flat.numel(), 10);
   auto g = flat.Flatten({torch::ones({2, 3}), torch::Tensor()});
   EXPECT_TRUE(torch::equal(g, torch::cat({torch::ones({6}), torch::zeros({4})})));
+  torch::Tensor reused = torch::full({10}, 7.0);
+  flat.FlattenInto({torch::Tensor(), torch::full({4}, 2.0)}, reused);
+  EXPECT_TRUE(torch::equal(reused, torch::cat({torch::zeros({6}), torch::full({4}, 2.0)})));
+  torch::Tensor short_out = torch::empty({9});
+  EXPECT_THROW(flat.FlattenInto({torch::Tensor(), torch::Tensor()}, short_out), c10::Error);
   EXPECT_THROW(flat.Flatten({torch::ones({6})}), c10::Error);
   EXPECT_THROW(flat.Flatten({torch::ones({5}), torch::ones({4})}), c10::Error);
 }
