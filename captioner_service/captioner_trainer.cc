@@ -1,5 +1,7 @@
 #include "captioner_service/captioner_trainer.h"
 
+#include <malloc.h>
+
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
@@ -89,6 +91,10 @@ std::vector<size_t> DecoderLengthRuns(const std::vector<size_t>& lengths, double
 absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto say = [&](const std::string& s) { if (o.progress) o.progress(s); };
   torch::set_num_threads(1);  // see `threads`: the cores are used by data-parallel shards
+  // AdamW's temporaries over the flat buffers (~6 MB) would be mmapped and unmapped every step,
+  // their pages faulted in again each time: the update took 20 ms instead of 4 with 2,000 games.
+  mallopt(M_MMAP_THRESHOLD, 64 << 20);
+  mallopt(M_TRIM_THRESHOLD, 256 << 20);
   const auto t0 = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
   if (!(o.decay_fraction > 0 && o.decay_fraction <= 1)) {
