@@ -380,11 +380,17 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     if (timed) t_shard += elapsed() - t_start;
     return r;
   };
+  std::vector<bool> in_a_group;  // per entry of params, once the groups are made
   auto flatten_shard = [&](int sh, const ShardResult& r) {
     for (size_t g = 0; g < flat_groups.size(); ++g) {
       std::vector<torch::Tensor> grads;
       for (size_t p : group_members[g]) grads.push_back(r.grads[p]);
       flat_groups[g]->FlattenInto(grads, shard_grads[g][sh]);
+    }
+    // A parameter unused at step 0 has no slot; if it got a gradient later, it would be ignored.
+    for (size_t p = 0; p < params.size(); ++p) {
+      TORCH_CHECK(in_a_group[p] || !r.grads[p].defined(), "parameter ", p,
+                  " got a gradient after an unused first step: it has no optimiser slot");
     }
   };
   int step = 0;
@@ -448,6 +454,10 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       }
       opt = std::make_unique<torch::optim::AdamW>(std::move(groups),
                                                   torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
+      in_a_group.assign(params.size(), false);
+      for (const auto& members : group_members) {
+        for (size_t p : members) in_a_group[p] = true;
+      }
       for (int sh = 0; sh < shards; ++sh) flatten_shard(sh, results[sh]);
     }
     // Gradients summed in shard order, so a run is reproducible for a given shard count.
