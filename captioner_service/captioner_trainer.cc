@@ -1,7 +1,5 @@
 #include "captioner_service/captioner_trainer.h"
 
-#include <malloc.h>
-
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
@@ -91,10 +89,6 @@ std::vector<size_t> DecoderLengthRuns(const std::vector<size_t>& lengths, double
 absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto say = [&](const std::string& s) { if (o.progress) o.progress(s); };
   torch::set_num_threads(1);  // see `threads`: the cores are used by data-parallel shards
-  // AdamW's temporaries over the flat buffers (~6 MB) would be mmapped and unmapped every step,
-  // their pages faulted in again each time: the update took 20 ms instead of 4 with 2,000 games.
-  mallopt(M_MMAP_THRESHOLD, 64 << 20);
-  mallopt(M_TRIM_THRESHOLD, 256 << 20);
   const auto t0 = std::chrono::steady_clock::now();
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
   if (!(o.decay_fraction > 0 && o.decay_fraction <= 1)) {
@@ -164,17 +158,14 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   {
     std::vector<absl::Status> part_status(shards);
     const size_t per_part = (frames->size() + shards - 1) / shards;
-    runner.Run([&](int part) {
+    const absl::Status run = runner.Run([&](int part) {
       const size_t begin = std::min(frames->size(), part * per_part);
       const size_t end = std::min(frames->size(), begin + per_part);
       std::vector<const Image*> ptrs;
       for (size_t i = begin; i < end; ++i) ptrs.push_back(&(*frames)[i].image);
-      try {
-        part_status[part] = PreprocessImagesInto(ptrs, proc, pixels.narrow(0, begin, end - begin));
-      } catch (const std::exception& e) {
-        part_status[part] = absl::InternalError(absl::StrCat("preprocessing frames: ", e.what()));
-      }
+      part_status[part] = PreprocessImagesInto(ptrs, proc, pixels.narrow(0, begin, end - begin));
     });
+    if (!run.ok()) return absl::InternalError(absl::StrCat("preprocessing frames: ", run.message()));
     for (const absl::Status& st : part_status) {
       if (!st.ok()) return st;
     }
@@ -273,7 +264,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
 
   // Two groups: the text model, and the vision side (tower, projector, presence head), which may
   // take a larger learning rate.
-  std::vector<torch::Tensor> params, text_params, vision_params;
+  std::vector<torch::Tensor> params;
   std::vector<bool> is_vision;  // per entry of params
   std::set<const void*> vision_set, listed;
   for (const auto& [name, t] : model->NamedTensors()) {
@@ -285,7 +276,6 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     if (!p.requires_grad() || !listed.insert(p.unsafeGetTensorImpl()).second) continue;  // tied: once
     params.push_back(p);
     is_vision.push_back(vision_set.count(p.unsafeGetTensorImpl()) > 0);
-    (is_vision.back() ? vision_params : text_params).push_back(p);
   }
   if (o.aux_weight > 0) {
     std::vector<torch::Tensor> head_params = aux_head->parameters();
@@ -293,12 +283,13 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     for (auto& p : head_params) {
       params.push_back(p);
       is_vision.push_back(true);
-      vision_params.push_back(p);
     }
   }
-  say(absl::StrFormat("captioner: %d text and %d vision-side parameters", [&] {
-    int64_t n = 0; for (auto& p : text_params) n += p.numel(); return n; }(), [&] {
-    int64_t n = 0; for (auto& p : vision_params) n += p.numel(); return n; }()));
+  {
+    int64_t side[2] = {0, 0};  // text, vision
+    for (size_t p = 0; p < params.size(); ++p) side[is_vision[p] ? 1 : 0] += params[p].numel();
+    say(absl::StrFormat("captioner: %d text and %d vision-side parameters", side[0], side[1]));
+  }
   // Two optimiser groups, the text model and the vision side (tower, projector, presence heads),
   // which may take a larger learning rate. Each is one flat buffer (see FlatParameters), made after
   // the first step, when the parameters that get no gradient are known: they are left out, as
@@ -323,12 +314,10 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   auto run_shard = [&](const std::vector<int64_t>& idx, double batch_tokens, bool timed) {
     ShardResult r;
     const double t_start = elapsed();
-    // Longest target first, for the decoder runs below.
-    std::vector<int64_t> order = idx;
-    std::stable_sort(order.begin(), order.end(),
-                     [&](int64_t a, int64_t b) { return targets[a].size() > targets[b].size(); });
-    const int64_t n = static_cast<int64_t>(order.size());
-    auto index = torch::tensor(order, torch::kInt64);
+    // idx comes longest target first (the shards are built in that order), as the decoder runs
+    // below need (DecoderLengthRuns checks it).
+    const int64_t n = static_cast<int64_t>(idx.size());
+    auto index = torch::tensor(idx, torch::kInt64);
     torch::Tensor loss, caption_loss;
     std::vector<models::DaViTFeatures> stages;
     auto image_tokens = model->EncodeImage(pixels.index_select(0, index), &stages);
@@ -338,7 +327,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     // (the same loss as one padded pass: padding is masked). A pass costs about as much as 48
     // target tokens of padding.
     std::vector<size_t> lengths;
-    for (int64_t i : order) lengths.push_back(targets[i].size());
+    for (int64_t i : idx) lengths.push_back(targets[i].size());
     const std::vector<size_t> starts = DecoderLengthRuns(lengths, /*pass_cost=*/48);
     for (size_t g = 0; g < starts.size(); ++g) {
       const int64_t a = static_cast<int64_t>(starts[g]);
@@ -380,17 +369,16 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     if (timed) t_shard += elapsed() - t_start;
     return r;
   };
-  std::vector<bool> in_a_group;  // per entry of params, once the groups are made
+  std::vector<size_t> left_out;  // indices into params without a slot (no gradient at step 0)
   auto flatten_shard = [&](int sh, const ShardResult& r) {
     for (size_t g = 0; g < flat_groups.size(); ++g) {
       std::vector<torch::Tensor> grads;
       for (size_t p : group_members[g]) grads.push_back(r.grads[p]);
       flat_groups[g]->FlattenInto(grads, shard_grads[g][sh]);
     }
-    // A parameter unused at step 0 has no slot; if it got a gradient later, it would be ignored.
-    for (size_t p = 0; p < params.size(); ++p) {
-      TORCH_CHECK(in_a_group[p] || !r.grads[p].defined(), "parameter ", p,
-                  " got a gradient after an unused first step: it has no optimiser slot");
+    // If one of them got a gradient later, it would be ignored.
+    for (size_t p : left_out) {
+      TORCH_CHECK(!r.grads[p].defined(), "parameter ", p, " got a gradient after an unused first step: it has no optimiser slot");
     }
   };
   int step = 0;
@@ -421,24 +409,17 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       shard_idx[best].push_back(i);
     }
     std::vector<ShardResult> results(shards);
-    std::vector<std::string> worker_errors(shards);
-    runner.Run([&](int sh) {
-      try {
-        results[sh] = run_shard(shard_idx[sh], batch_tokens, /*timed=*/sh == 0);
-        if (!flat_groups.empty()) flatten_shard(sh, results[sh]);  // from step 1 on, in parallel
-      } catch (const std::exception& e) {
-        worker_errors[sh] = e.what();
-      }
+    const absl::Status ran = runner.Run([&](int sh) {
+      results[sh] = run_shard(shard_idx[sh], batch_tokens, /*timed=*/sh == 0);
+      if (!flat_groups.empty()) flatten_shard(sh, results[sh]);  // from step 1 on, in parallel
     });
-    for (const std::string& e : worker_errors) {
-      if (!e.empty()) return absl::InternalError(absl::StrCat("captioner training step ", step, ": ", e));
-    }
+    if (!ran.ok()) return absl::InternalError(absl::StrCat("captioner training step ", step, ": ", ran.message()));
     const double t_update_start = elapsed();
     if (!opt) {
       for (size_t p = 0; p < params.size(); ++p) {
         bool used = false;
         for (const ShardResult& r : results) used = used || r.grads[p].defined();
-        if (used) group_members[is_vision[p] ? 1 : 0].push_back(p);
+        (used ? group_members[is_vision[p] ? 1 : 0] : left_out).push_back(p);
       }
       std::vector<torch::optim::OptimizerParamGroup> groups;
       for (const auto& members : group_members) {
@@ -454,11 +435,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       }
       opt = std::make_unique<torch::optim::AdamW>(std::move(groups),
                                                   torch::optim::AdamWOptions(o.learning_rate).weight_decay(0.01));
-      in_a_group.assign(params.size(), false);
-      for (const auto& members : group_members) {
-        for (size_t p : members) in_a_group[p] = true;
-      }
-      for (int sh = 0; sh < shards; ++sh) flatten_shard(sh, results[sh]);
+      const absl::Status flattened = runner.Run([&](int sh) { flatten_shard(sh, results[sh]); });
+      if (!flattened.ok()) return absl::InternalError(absl::StrCat("captioner training step 0: ", flattened.message()));
     }
     // Gradients summed in shard order, so a run is reproducible for a given shard count.
     std::vector<torch::Tensor> buffers;

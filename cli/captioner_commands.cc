@@ -1,3 +1,5 @@
+#include <malloc.h>
+
 #include <chrono>
 #include <iostream>
 
@@ -99,6 +101,11 @@ int CaptionerTrain(const Args& args) {
     return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
   }
   o.progress = [](const std::string& line) { std::cout << line << std::endl; };
+  // Large blocks stay in glibc's heap: the optimiser's ~6 MB temporaries would otherwise be mapped
+  // and unmapped every step, their pages faulted in again (the update took 20 ms instead of 3-4
+  // with 2,000 games).
+  mallopt(M_MMAP_THRESHOLD, 64 << 20);
+  mallopt(M_TRIM_THRESHOLD, 256 << 20);
   if (absl::Status s = captioner::TrainTinyCaptioner(o); !s.ok()) return Fail(s);
   return 0;
 }

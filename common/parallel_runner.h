@@ -6,10 +6,12 @@
 
 #include <cstdint>
 #include <functional>
+#include <string>
 #include <thread>
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 
 namespace viper {
@@ -23,12 +25,15 @@ class ParallelRunner {
   ParallelRunner& operator=(const ParallelRunner&) = delete;
 
   int size() const { return n_; }
-  // Runs fn(i) for every i in [0, size()) and returns when all have returned. fn must not throw
-  // (catch inside it); Run calls are not reentrant.
-  void Run(const std::function<void(int)>& fn);
+  // Runs fn(i) for every i in [0, size()) and returns when all have returned. An exception from
+  // fn(i), on whichever thread, is caught there and becomes the result: INTERNAL with its message,
+  // the lowest such index's. Run calls are not reentrant.
+  absl::Status Run(const std::function<void(int)>& fn);
 
  private:
   void Loop(int index);
+  // fn(index), its exception (if any) recorded in errors_[index].
+  void RunOne(const std::function<void(int)>& fn, int index);
 
   const int n_;
   const std::function<void()> init_;
@@ -37,6 +42,7 @@ class ParallelRunner {
   int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
   int running_ ABSL_GUARDED_BY(mu_) = 0;
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  std::vector<std::string> errors_;  // per index, of the current Run; each written by its own thread
   std::vector<std::thread> threads_;
 };
 

@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_replace.h"
+#include "models/layer_norm.h"
 
 namespace viper::models {
 namespace {
@@ -19,7 +20,7 @@ torch::Tensor Softmax(const torch::Tensor& scores) {
 }
 
 torch::Tensor LayerNorm(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b) {
-  return torch::layer_norm(x.to(w.scalar_type()), {x.size(-1)}, w, b, kLayerNormEps);
+  return LayerNormLastDim(x, w, b, kLayerNormEps);
 }
 
 // LayerNorm over the channels of an NCHW map.

@@ -29,12 +29,6 @@ FlatParameters::FlatParameters(const std::vector<torch::Tensor>& params) {
   }
 }
 
-torch::Tensor FlatParameters::Flatten(const std::vector<torch::Tensor>& grads) const {
-  torch::Tensor out = torch::empty({numel()}, buffer_.options());
-  FlattenInto(grads, out);
-  return out;
-}
-
 void FlatParameters::FlattenInto(const std::vector<torch::Tensor>& grads, torch::Tensor& out) const {
   TORCH_CHECK(grads.size() == params_.size(), "FlatParameters: ", grads.size(), " gradients for ", params_.size(),
               " parameters");

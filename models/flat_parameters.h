@@ -22,10 +22,8 @@ class FlatParameters {
   const std::vector<torch::Tensor>& params() const { return params_; }
   int64_t numel() const { return buffer_.numel(); }
 
-  // Gradients for params(), in that order (undefined: the parameter was unused, zero), laid out
-  // like buffer().
-  torch::Tensor Flatten(const std::vector<torch::Tensor>& grads) const;
-  // The same into `out` ([numel()] float32, reused across steps: no new buffer per step).
+  // Gradients for params(), in that order (undefined: the parameter was unused, zero), written
+  // into `out` laid out like buffer() ([numel()] float32, reused across steps).
   void FlattenInto(const std::vector<torch::Tensor>& grads, torch::Tensor& out) const;
 
  private:

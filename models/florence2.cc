@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/status_macros.h"
 #include "models/attention.h"
+#include "models/layer_norm.h"
 #include "models/safetensors.h"
 
 namespace viper::models {
@@ -357,7 +358,7 @@ torch::Tensor Florence2ModelImpl::ProjectImageFeatures(const DaViTFeatures& f) {
   x = x + w_->temporal[0];  // one frame: temporal position 0
   x = torch::cat({x.mean(1, /*keepdim=*/true), x}, 1);  // [spatial mean ; every position]
   x = torch::linear(x, w_->image_projection);
-  return torch::layer_norm(x.to(w_->image_proj_norm.weight.scalar_type()), {x.size(-1)}, w_->image_proj_norm.weight, w_->image_proj_norm.bias, 1e-5);
+  return LayerNormLastDim(x, w_->image_proj_norm.weight, w_->image_proj_norm.bias, 1e-5);
 }
 
 torch::Tensor Florence2ModelImpl::EncodeImage(const torch::Tensor& pixels, std::vector<DaViTFeatures>* stages) {
@@ -404,7 +405,7 @@ Florence2ModelImpl::EncoderOutput Florence2ModelImpl::EncodeWithImageTokens(cons
   torch::Tensor x = torch::cat({image_tokens.to(device(), dtype()), EmbedTokens(text_ids)}, 1);
   x = x + w_->encoder_positions.narrow(0, 2, S);
   const double eps = t.layer_norm_eps;
-  auto ln = [&](const torch::Tensor& v, const Affine& a) { return torch::layer_norm(v.to(a.weight.scalar_type()), {t.d_model}, a.weight, a.bias, eps); };
+  auto ln = [&](const torch::Tensor& v, const Affine& a) { return LayerNormLastDim(v, a.weight, a.bias, eps); };
   x = ln(x, w_->encoder_layernorm_embedding);
   const torch::Tensor allowed = mask.view({B, 1, 1, S});
   const int64_t heads = t.encoder_attention_heads;
@@ -438,7 +439,7 @@ torch::Tensor Florence2ModelImpl::DecoderHidden(const torch::Tensor& ids, int64_
   TORCH_CHECK(past_len + U <= t.max_position_embeddings, "Florence2: decoder position ", past_len + U,
               " exceeds max_position_embeddings ", t.max_position_embeddings);
   const double eps = t.layer_norm_eps;
-  auto ln = [&](const torch::Tensor& v, const Affine& a) { return torch::layer_norm(v.to(a.weight.scalar_type()), {t.d_model}, a.weight, a.bias, eps); };
+  auto ln = [&](const torch::Tensor& v, const Affine& a) { return LayerNormLastDim(v, a.weight, a.bias, eps); };
   torch::Tensor x = EmbedTokens(ids) + w_->decoder_positions.narrow(0, 2 + past_len, U);
   x = ln(x, w_->decoder_layernorm_embedding);
   const int64_t heads = t.decoder_attention_heads;

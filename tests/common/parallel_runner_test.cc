@@ -5,6 +5,8 @@
 #include <atomic>
 #include <chrono>
 #include <set>
+#include <stdexcept>
+#include <string>
 #include <thread>
 
 #include "gtest/gtest.h"
@@ -21,13 +23,14 @@ TEST(ParallelRunnerTest, EachIndexRunsOncePerRunOnItsOwnThread) {
     std::vector<int> calls(3, 0);
     std::vector<std::thread::id> ids(3);
     std::atomic<int> finished{0};
-    runner.Run([&](int i) {
+    const absl::Status status = runner.Run([&](int i) {
       // The slowest index is a pool thread's: Run must still wait for it.
       if (i == 2) std::this_thread::sleep_for(std::chrono::milliseconds(2));
       calls[i]++;
       ids[i] = std::this_thread::get_id();
       finished++;
     });
+    ASSERT_TRUE(status.ok()) << status;
     ASSERT_EQ(finished.load(), 3) << "Run returned before every index finished";
     EXPECT_EQ(calls, (std::vector<int>{1, 1, 1}));
     EXPECT_EQ(ids[0], std::this_thread::get_id());
@@ -42,11 +45,39 @@ TEST(ParallelRunnerTest, EachIndexRunsOncePerRunOnItsOwnThread) {
 TEST(ParallelRunnerTest, OneIndexRunsOnTheCaller) {
   ParallelRunner runner(1);
   std::thread::id id;
-  runner.Run([&](int i) {
-    EXPECT_EQ(i, 0);
-    id = std::this_thread::get_id();
-  });
+  ASSERT_TRUE(runner
+                  .Run([&](int i) {
+                    EXPECT_EQ(i, 0);
+                    id = std::this_thread::get_id();
+                  })
+                  .ok());
   EXPECT_EQ(id, std::this_thread::get_id());
+}
+
+// An exception on any thread, the caller's or a pool thread's, becomes Run's status (the lowest
+// index's), Run still waits for every index, and the next Run starts clean.
+TEST(ParallelRunnerTest, ExceptionsOnAnyThreadBecomeTheStatus) {
+  ParallelRunner runner(3);
+  std::atomic<int> finished{0};
+  absl::Status s = runner.Run([&](int i) {
+    if (i == 2) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+      throw std::runtime_error("pool thread failed");
+    }
+    finished++;
+  });
+  EXPECT_EQ(finished.load(), 2);
+  EXPECT_EQ(s.code(), absl::StatusCode::kInternal);
+  EXPECT_EQ(s.message(), "pool thread failed (thread 2)");
+  s = runner.Run([&](int i) {
+    if (i >= 1) throw std::runtime_error("index " + std::to_string(i));
+  });
+  EXPECT_EQ(s.message(), "index 1 (thread 1)");
+  s = runner.Run([&](int i) {
+    if (i == 0) throw std::logic_error("caller failed");
+  });
+  EXPECT_EQ(s.message(), "caller failed (thread 0)");
+  EXPECT_TRUE(runner.Run([](int) {}).ok());
 }
 
 }  // namespace

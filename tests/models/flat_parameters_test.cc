@@ -47,7 +47,9 @@ TEST(FlatParametersTest, AdamWOnTheBufferTakesThePerTensorSteps) {
     per_tensor.step();
 
     auto grads = torch::autograd::grad({torch::mse_loss(flat_net->forward(x), target)}, flat.params());
-    flat.buffer().mutable_grad() = flat.Flatten(grads);
+    torch::Tensor flat_grad = torch::empty({flat.numel()});
+    flat.FlattenInto(grads, flat_grad);
+    flat.buffer().mutable_grad() = flat_grad;
     torch::nn::utils::clip_grad_norm_(std::vector<torch::Tensor>{flat.buffer()}, 0.1);
     on_buffer.step();
   }
@@ -64,15 +66,16 @@ TEST(FlatParametersTest, TiedTensorGetsOneSliceAndUnusedGradientsAreZero) {
   FlatParameters flat({w, b, w});
   ASSERT_EQ(flat.params().size(), 2u);
   EXPECT_EQ(flat.numel(), 10);
-  auto g = flat.Flatten({torch::ones({2, 3}), torch::Tensor()});
+  torch::Tensor g = torch::empty({10});
+  flat.FlattenInto({torch::ones({2, 3}), torch::Tensor()}, g);
   EXPECT_TRUE(torch::equal(g, torch::cat({torch::ones({6}), torch::zeros({4})})));
   torch::Tensor reused = torch::full({10}, 7.0);
   flat.FlattenInto({torch::Tensor(), torch::full({4}, 2.0)}, reused);
   EXPECT_TRUE(torch::equal(reused, torch::cat({torch::zeros({6}), torch::full({4}, 2.0)})));
   torch::Tensor short_out = torch::empty({9});
   EXPECT_THROW(flat.FlattenInto({torch::Tensor(), torch::Tensor()}, short_out), c10::Error);
-  EXPECT_THROW(flat.Flatten({torch::ones({6})}), c10::Error);
-  EXPECT_THROW(flat.Flatten({torch::ones({5}), torch::ones({4})}), c10::Error);
+  EXPECT_THROW(flat.FlattenInto({torch::ones({6})}, g), c10::Error);
+  EXPECT_THROW(flat.FlattenInto({torch::ones({5}), torch::ones({4})}, g), c10::Error);
 }
 
 TEST(FlatParametersTest, RejectsOtherDtypes) {
