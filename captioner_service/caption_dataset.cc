@@ -2,9 +2,12 @@
 
 #include <algorithm>
 #include <map>
+#include <memory>
 
 #include "absl/container/flat_hash_set.h"
 #include "common/hash.h"
+#include "common/parallel_runner.h"
+#include "captioner_service/bicubic_resample.h"
 #include "common/random.h"
 #include "env/catalog.h"
 #include "env/household_env.h"
@@ -15,15 +18,25 @@ namespace viper::captioner {
 
 namespace {
 
-void AddFrame(const env::Frame& frame, int grid, absl::flat_hash_set<std::string>* seen,
-              std::vector<CaptionExample>* out) {
+// Appends the frame unless `known` (frames of earlier chunks, read-only here) or `game_seen` (this
+// game's) has it; duplicates between the games of one chunk are dropped when they are merged.
+// Most rendered frames are repeats, so they are skipped before the resize and the region counts.
+void AddFrame(const env::Frame& frame, int grid, int stored_size, const absl::flat_hash_set<std::string>& known,
+              absl::flat_hash_set<std::string>* game_seen, std::vector<CaptionExample>* out) {
   const size_t bytes = frame.rgb.total() * frame.rgb.elemSize();
-  const std::string hash = Sha256Hex(frame.rgb.data, bytes);
-  if (!seen->insert(hash).second) return;
   CaptionExample ex;
-  ex.image.width = frame.rgb.cols;
-  ex.image.height = frame.rgb.rows;
-  ex.image.rgb.assign(reinterpret_cast<const char*>(frame.rgb.data), bytes);
+  ex.hash = Sha256Hex(frame.rgb.data, bytes);
+  if (known.contains(ex.hash) || !game_seen->insert(ex.hash).second) return;
+  if (stored_size > 0 && (frame.rgb.cols != stored_size || frame.rgb.rows != stored_size)) {
+    const std::vector<uint8_t> small =
+        ResizeBicubicPil(frame.rgb.data, frame.rgb.cols, frame.rgb.rows, 3, stored_size, stored_size);
+    ex.image.width = ex.image.height = stored_size;
+    ex.image.rgb.assign(small.begin(), small.end());
+  } else {
+    ex.image.width = frame.rgb.cols;
+    ex.image.height = frame.rgb.rows;
+    ex.image.rgb.assign(reinterpret_cast<const char*>(frame.rgb.data), bytes);
+  }
   ex.description = frame.description;
   for (const auto& e : frame.entities) {
     if (e.kind == env::EntityKind::kObject || e.kind == env::EntityKind::kHeldObject) ex.visible_objects.insert(e.type);
@@ -39,12 +52,15 @@ void AddFrame(const env::Frame& frame, int grid, absl::flat_hash_set<std::string
       region_of[e.label] = it->second;
     }
     const int rows = frame.labels.rows, cols = frame.labels.cols;
+    std::vector<int> cell_x(cols);
+    for (int x = 0; x < cols; ++x) cell_x[x] = x * grid / cols;
     for (int y = 0; y < rows; ++y) {
       const uint8_t* row = frame.labels.ptr<uint8_t>(y);
       const int gy = y * grid / rows;
       for (int x = 0; x < cols; ++x) {
+        if (row[x] == 0) continue;
         const int r = region_of[row[x]];
-        if (row[x] != 0 && r >= 0) ex.regions[r].cell_pixels[gy * grid + x * grid / cols]++;
+        if (r >= 0) ex.regions[r].cell_pixels[gy * grid + cell_x[x]]++;
       }
     }
   }
@@ -54,29 +70,77 @@ void AddFrame(const env::Frame& frame, int grid, absl::flat_hash_set<std::string
 }  // namespace
 
 absl::StatusOr<std::vector<CaptionExample>> CollectFrames(const FrameCollectionOptions& options) {
-  auto set = env::GameSet::Create(options.split, options.seed);
-  if (!set.ok()) return set.status();
+  // Round r > 0 regenerates the split with a derived seed: new placements on its floor plans.
+  std::vector<env::GameSet> rounds;
+  const auto round_seed = [&](uint64_t r) { return r == 0 ? options.seed : MixSeed(options.seed, 0x5eed, r); };
+  {
+    auto set = env::GameSet::Create(options.split, options.seed);
+    if (!set.ok()) return set.status();
+    rounds.push_back(std::move(*set));
+  }
+  const int split_size = rounds[0].size();
+  const int games = options.max_games;
+  while (static_cast<int64_t>(rounds.size()) * split_size < games) {
+    auto set = env::GameSet::Create(options.split, round_seed(rounds.size()));
+    if (!set.ok()) return set.status();
+    rounds.push_back(std::move(*set));
+  }
+  const int threads = std::max(1, options.threads);
   env::EnvOptions env_options;
   env_options.seed = options.seed;
   env_options.image_size = options.image_size;
-  env::HouseholdEnv household(env_options);
-  env::Renderer renderer(options.image_size);
+  // One environment and renderer per thread; each game's frames depend only on the game (its
+  // random steps draw from the game's own seed), so the result does not depend on `threads`.
+  std::vector<std::unique_ptr<env::HouseholdEnv>> envs;
+  std::vector<std::unique_ptr<env::Renderer>> renderers;
+  for (int t = 0; t < threads; ++t) {
+    envs.push_back(std::make_unique<env::HouseholdEnv>(env_options));
+    renderers.push_back(std::make_unique<env::Renderer>(options.image_size));
+  }
+  ParallelRunner runner(threads);
   std::vector<CaptionExample> out;
   absl::flat_hash_set<std::string> seen;
-  Rng rng(MixSeed(options.seed, 99));
-  const int games = std::min(options.max_games, set->size());
-  for (int g = 0; g < games && out.size() < options.max_frames; ++g) {
-    auto game = set->Generate(g);
-    if (!game.ok()) return game.status();
-    auto summary = env::RunExpertEpisode(household, *game, &renderer, [&](const env::RolloutStep& s) {
-      AddFrame(*s.frame, options.region_grid, &seen, &out);
+  // A few games per thread at a time, merged in game order, until enough frames.
+  const int chunk = 8 * threads;
+  for (int first = 0; first < games && out.size() < options.max_frames; first += chunk) {
+    const int count = std::min(chunk, games - first);
+    std::vector<std::vector<CaptionExample>> per_game(count);
+    std::vector<absl::Status> status(count);
+    const absl::Status ran = runner.Run([&](int t) {
+      for (int k = t; k < count; k += threads) {
+        const int g = first + k;
+        auto game = rounds[g / split_size].Generate(g % split_size);
+        if (!game.ok()) {
+          status[k] = game.status();
+          continue;
+        }
+        env::HouseholdEnv& household = *envs[t];
+        const env::Renderer& renderer = *renderers[t];
+        std::vector<CaptionExample>& frames = per_game[k];
+        absl::flat_hash_set<std::string> game_seen;
+        auto summary = env::RunExpertEpisode(household, *game, &renderer, [&](const env::RolloutStep& s) {
+          AddFrame(*s.frame, options.region_grid, options.stored_size, seen, &game_seen, &frames);
+        });
+        if (!summary.ok()) {
+          status[k] = summary.status();
+          continue;
+        }
+        household.Reset(*game);
+        Rng rng(MixSeed(round_seed(g / split_size), 99, static_cast<uint64_t>(g % split_size)));
+        for (int r = 0; r < options.random_steps_per_game && !household.done(); ++r) {
+          const auto& cmds = household.AdmissibleCommands();
+          household.Step(cmds[rng.Uniform(cmds.size())]);
+          AddFrame(renderer.Render(household), options.region_grid, options.stored_size, seen, &game_seen,
+                   &frames);
+        }
+      }
     });
-    if (!summary.ok()) return summary.status();
-    household.Reset(*game);
-    for (int k = 0; k < options.random_steps_per_game && !household.done(); ++k) {
-      const auto& cmds = household.AdmissibleCommands();
-      household.Step(cmds[rng.Uniform(cmds.size())]);
-      AddFrame(renderer.Render(household), options.region_grid, &seen, &out);
+    if (!ran.ok()) return ran;
+    for (int k = 0; k < count; ++k) {
+      if (!status[k].ok()) return status[k];
+      for (CaptionExample& ex : per_game[k]) {
+        if (seen.insert(ex.hash).second) out.push_back(std::move(ex));
+      }
     }
   }
   if (out.size() > options.max_frames) out.resize(options.max_frames);

@@ -22,6 +22,7 @@ struct TypeRegion {
 
 struct CaptionExample {
   Image image;
+  std::string hash;                       // SHA-256 of the RGB bytes (frames are distinct by it)
   std::string description;                // the renderer's ground truth
   std::set<std::string> visible_objects;  // natural object types visible in the frame
   std::vector<TypeRegion> regions;        // only when FrameCollectionOptions::region_grid > 0
@@ -30,17 +31,24 @@ struct CaptionExample {
 struct FrameCollectionOptions {
   env::Split split = env::Split::kTrain;
   uint64_t seed = env::kDefaultGenerationSeed;
+  // Games beyond the split's size come from the split generated again with derived seeds: new
+  // object placements on the same floor plans (more training data than the split has).
   int max_games = 400;
-  int image_size = 300;
+  int image_size = 300;  // render size
+  // > 0: images are kept resized to this size (Pillow bicubic, as the image processor resizes), to
+  // hold many frames in little memory; regions are still counted at the render size.
+  int stored_size = 0;
   // Besides the expert's frames, this many random-agent steps per game (views the expert
   // never shows: open drawers, far receptacles).
   int random_steps_per_game = 6;
   size_t max_frames = 20000;
+  // Games rendered in parallel; the frames do not depend on it.
+  int threads = 1;
   // > 0: fill CaptionExample::regions on a region_grid × region_grid split of each frame.
   int region_grid = 0;
 };
 
-// Distinct frames (by image bytes) from expert (and random) episodes.
+// Distinct frames (by image bytes) from expert (and random) episodes, in game order.
 absl::StatusOr<std::vector<CaptionExample>> CollectFrames(const FrameCollectionOptions& options);
 
 // Object types a caption mentions (singular or plural, whole words, longest names first so

@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <memory>
 #include <set>
@@ -42,6 +44,7 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerT
   c.vision.num_groups = c.vision.num_heads;
   c.vision.depths = o.vision_depths;
   c.vision.patch_stride = o.vision_strides;
+  c.vision.mlp_ratio = o.vision_mlp_ratio;
   c.vision.projection_dim = kTextWidth;
   c.text.max_position_embeddings = 128;
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
@@ -98,6 +101,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     return absl::InvalidArgumentError(
         absl::StrCat("text_heads must divide the text width ", kTextWidth, ", got ", o.text_heads));
   }
+  if (!(o.vision_mlp_ratio > 0) || !std::isfinite(o.vision_mlp_ratio)) {
+    return absl::InvalidArgumentError(absl::StrCat("vision_mlp_ratio must be a positive number, got ", o.vision_mlp_ratio));
+  }
   if (o.vision_head_dim < 1) {
     return absl::InvalidArgumentError(absl::StrCat("vision_head_dim must be >= 1, got ", o.vision_head_dim));
   }
@@ -110,6 +116,11 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   fo.split = env::Split::kTrain;
   fo.max_games = o.max_games;
   fo.seed = env::kDefaultGenerationSeed;
+  fo.threads = std::max(1, o.threads);
+  // Frames are kept at the model's input size (what the image processor would resize them to), so
+  // that many fit in memory; the number of games bounds them.
+  fo.stored_size = o.image_size;
+  fo.max_frames = std::numeric_limits<size_t>::max();
   // Each stage's feature grid, as the patch-embedding convs (kernel 7 pad 3, then kernel 3 pad 1)
   // produce it. Regions are counted on the finest grid that is supervised.
   if (o.vision_strides.size() != 4) return absl::InvalidArgumentError("vision_strides: four strides expected");
@@ -149,8 +160,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   model->train();
 
   // Pixels once for all frames; targets as [bos] words [eos], decoder input shifted right.
-  // The worker threads of the data-parallel steps (below); first they resize the frames, each a
-  // contiguous part (13 s on one thread for 13,861 frames).
+  // The worker threads of the data-parallel steps (below); first they normalise the frames (already
+  // at the input size), each a contiguous part.
   const int shards = std::clamp(o.threads, 1, o.batch_size);
   ParallelRunner runner(shards, [] { torch::set_num_threads(1); });
   // One tensor, each thread filling its own rows.
@@ -170,7 +181,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       if (!st.ok()) return st;
     }
   }
-  for (auto& ex : *frames) std::string().swap(ex.image.rgb);  // 270 KB a frame, no longer needed
+  for (auto& ex : *frames) std::string().swap(ex.image.rgb);  // no longer needed
   say(absl::StrFormat("captioner: preprocessed %d frames to %dx%d (%.0f s)", N_frames(frames), o.image_size,
                       o.image_size, elapsed()));
   const auto& tc = config.text;
@@ -481,7 +492,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                          {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate},
                          {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
                          {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
-                         {"vision_strides", o.vision_strides}, {"window_size", o.window_size},
+                         {"vision_strides", o.vision_strides}, {"window_size", o.window_size}, {"vision_mlp_ratio", o.vision_mlp_ratio},
                          {"threads", shards}, {"decay_fraction", o.decay_fraction},
                          {"text_heads", o.text_heads}, {"vision_head_dim", o.vision_head_dim}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";

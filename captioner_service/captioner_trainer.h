@@ -17,15 +17,20 @@ struct CaptionerTrainOptions {
   // The tiny model's input size (the real Florence-2 uses 768): 96 takes half the time of 128 per
   // step and did as well per step, so it gets twice the steps in the budget.
   int image_size = 96;
-  double minutes = 9.0;       // wall-clock budget for the optimisation loop
+  // Wall-clock budget of the optimisation loop; with collecting the frames (~20 s) and saving, a
+  // run of the defaults takes under 10 minutes.
+  double minutes = 9.25;
   int max_steps = 1000000;
   int batch_size = 32;
   // Without the presence loss 2e-3 stalled on the text prior; with it 1.5e-3 and 6e-4 did alike,
   // and 2.5e-3 learnt slower (caption loss 0.63 against 0.30 at step 1,800).
   double learning_rate = 1.5e-3;
-  // Train-split games whose frames form the dataset (of 3,553). With 700 (5,423 frames) the model
-  // fit the train frames (P 0.91, R 0.94) far better than valid_unseen (0.70, 0.70).
-  int max_games = 2000;
+  // Train-split games whose frames form the dataset: all 3,553 (23,426 frames, collected in ~14 s
+  // on two threads). With 700 (5,423 frames) the model fit the train frames (P 0.91, R 0.94) far
+  // better than valid_unseen (0.70, 0.70). At 4,600 steps, 2,000 games (13,861 frames) gave
+  // valid_unseen P/R 0.88 / 0.86, 20,000 frames 0.88 / 0.88, and 7,106 games (44,410 frames, the
+  // split generated twice: see FrameCollectionOptions::max_games) no more, 0.88 / 0.88.
+  int max_games = 3553;
   // Weight of the auxiliary presence loss: multi-label BCE of a linear head over each projected
   // image token against the entity types the renderer drew in that token's grid cell (the mean
   // token: in the whole frame). It gives the vision tower a direct, localised signal; the head is
@@ -51,9 +56,13 @@ struct CaptionerTrainOptions {
   // reached 0.91 / 0.90.
   std::vector<int64_t> vision_strides = {4, 2, 2, 1};
   int window_size = 6;         // DaViT window attention size
+  double vision_mlp_ratio = 4.0;  // DaViT MLP width / stage width (Florence-2's is 4)
   int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
   int vision_head_dim = 16;    // DaViT channels per attention head (and per channel group)
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
+  // Not kept: drawing half of each batch in proportion to the frames' last caption losses. At
+  // 4,600 steps it fitted the train frames better (P/R 0.93 / 0.96 against 0.91 / 0.94) but not
+  // valid_unseen (0.86 / 0.86 against 0.88 / 0.86).
   uint64_t seed = 1;
   // Worker threads: each computes the loss and gradients of 1/threads of every batch with one
   // intra-op thread, and their gradients are summed in a fixed order (data parallelism: the same

@@ -83,9 +83,15 @@ absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const
                                                    c10::str(out.sizes()), " for ", images.size(), " images of ", s,
                                                    "x", s));
   }
-  // Built once per batch, not per image: this runs for every frame the service captions.
-  const auto mean = torch::tensor({config.mean[0], config.mean[1], config.mean[2]});
-  const auto stdv = torch::tensor({config.std[0], config.std[1], config.std[2]});
+  // In float32 and in HF's order: x / 255, then (x - mean) / std.
+  float mean[3], stdv[3];
+  for (int ch = 0; ch < 3; ++ch) {
+    mean[ch] = static_cast<float>(config.mean[ch]);
+    stdv[ch] = static_cast<float>(config.std[ch]);
+  }
+  torch::Tensor dst = out.is_contiguous() ? out : torch::empty_like(out, torch::MemoryFormat::Contiguous);
+  float* base = dst.data_ptr<float>();
+  const size_t plane = static_cast<size_t>(s) * s;
   for (size_t i = 0; i < images.size(); ++i) {
     const Image& img = *images[i];
     if (img.width <= 0 || img.height <= 0 ||
@@ -96,12 +102,14 @@ absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const
     const auto* src = reinterpret_cast<const uint8_t*>(img.rgb.data());
     std::vector<uint8_t> resized;
     if (img.width != s || img.height != s) resized = ResizeBicubicPil(src, img.width, img.height, 3, s, s);
+    const uint8_t* hwc = resized.empty() ? src : resized.data();
     // HWC uint8 -> CHW float, normalised.
-    auto t = torch::from_blob(resized.empty() ? const_cast<uint8_t*>(src) : resized.data(), {s, s, 3}, torch::kUInt8)
-                 .to(torch::kFloat32)
-                 .div_(255.0f);
-    out[i] = ((t - mean) / stdv).permute({2, 0, 1});
+    float* chw = base + i * 3 * plane;
+    for (size_t p = 0; p < plane; ++p) {
+      for (int ch = 0; ch < 3; ++ch) chw[ch * plane + p] = (hwc[p * 3 + ch] / 255.0f - mean[ch]) / stdv[ch];
+    }
   }
+  if (!dst.is_same(out)) out.copy_(dst);
   return absl::OkStatus();
 }
 

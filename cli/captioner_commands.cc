@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <iostream>
+#include <thread>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
@@ -56,6 +57,7 @@ int CaptionerTrain(const Args& args) {
   p.AddString("vision-strides", absl::StrJoin(d.vision_strides, ","),
               "DaViT patch-embedding strides per stage, comma-separated (Florence-2: 4,2,2,2)");
   p.AddInt("window", d.window_size, "DaViT window attention size");
+  p.AddDouble("vision-mlp-ratio", d.vision_mlp_ratio, "DaViT MLP width relative to the stage width (Florence-2: 4)");
   p.AddInt("text-heads", d.text_heads, "attention heads of the text encoder and decoder (must divide 128)");
   p.AddInt("vision-head-dim", d.vision_head_dim, "DaViT channels per attention head (1 to 4 heads a stage)");
   p.AddDouble("decay-fraction", d.decay_fraction, "last fraction of the budget over which the learning rate decays to 0");
@@ -79,6 +81,7 @@ int CaptionerTrain(const Args& args) {
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));
   o.threads = static_cast<int>(p.GetInt("threads"));
   o.window_size = static_cast<int>(p.GetInt("window"));
+  o.vision_mlp_ratio = p.GetDouble("vision-mlp-ratio");
   o.text_heads = static_cast<int>(p.GetInt("text-heads"));
   o.vision_head_dim = static_cast<int>(p.GetInt("vision-head-dim"));
   auto int_list = [&](const std::string& flag, int64_t min, std::vector<int64_t>* out) {
@@ -96,7 +99,7 @@ int CaptionerTrain(const Args& args) {
     return Fail(absl::InvalidArgumentError("--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
                                            "--vision-strides: four strides >= 1, --window >= 1"));
   }
-  // decay_fraction, text_heads, vision_head_dim and threads are checked by TrainTinyCaptioner first.
+  // decay_fraction, vision_mlp_ratio, text_heads, vision_head_dim and threads are checked by TrainTinyCaptioner first.
   if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
     return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
   }
@@ -132,6 +135,7 @@ int CaptionerEval(const Args& args) {
   fo.split = *split;
   fo.max_games = static_cast<int>(p.GetInt("games"));
   fo.max_frames = static_cast<size_t>(p.GetInt("max-frames"));
+  fo.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   auto frames = captioner::CollectFrames(fo);
   if (!frames.ok()) return Fail(frames.status());
   const auto settings = SettingsFromFlags(p);

@@ -34,7 +34,7 @@ $VIPER env contact-sheet --split valid_unseen --frames 16 --out "$OUT/contact_sh
 if [ $SMOKE = 1 ]; then
   CAPTIONER=$OUT/captioner; MINUTES=0.4; FRAMES=48; CAPTION_GAMES=200
 else
-  CAPTIONER=runs/captioner; MINUTES=9; FRAMES=600; CAPTION_GAMES=2000
+  CAPTIONER=runs/captioner; MINUTES=9.25; FRAMES=600; CAPTION_GAMES=3553
 fi
 stage 5/11 "captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
 if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then

@@ -50,6 +50,31 @@ TEST(CaptionDatasetTest, RegionsCountEveryLabelledPixelOnce) {
   EXPECT_TRUE(plain->front().regions.empty());
 }
 
+TEST(CaptionDatasetTest, FramesDoNotDependOnTheThreadCount) {
+  FrameCollectionOptions fo;
+  fo.split = env::Split::kValidUnseen;
+  fo.max_games = 11;  // not a multiple of a round of games
+  fo.image_size = 64;
+  auto one = CollectFrames(fo);
+  ASSERT_TRUE(one.ok()) << one.status();
+  fo.threads = 3;
+  auto three = CollectFrames(fo);
+  ASSERT_TRUE(three.ok()) << three.status();
+  ASSERT_EQ(one->size(), three->size());
+  std::set<std::string> distinct;
+  for (size_t i = 0; i < one->size(); ++i) {
+    EXPECT_EQ((*one)[i].hash, (*three)[i].hash) << i;
+    EXPECT_EQ((*one)[i].description, (*three)[i].description) << i;
+    distinct.insert((*one)[i].hash);
+  }
+  EXPECT_EQ(distinct.size(), one->size());  // duplicates across games were dropped
+  fo.max_frames = 5;
+  auto capped = CollectFrames(fo);
+  ASSERT_TRUE(capped.ok());
+  ASSERT_EQ(capped->size(), 5u);
+  EXPECT_EQ(capped->back().hash, (*one)[4].hash);
+}
+
 TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   const std::string dir = (std::filesystem::temp_directory_path() / "viper_trainer_test").string();
   std::filesystem::remove_all(dir);

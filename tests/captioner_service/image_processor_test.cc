@@ -81,6 +81,26 @@ TEST(ImageProcessorTest, ResizesNormalisesAndPutsChannelsFirst) {
   EXPECT_NEAR((*px)[0][2][95][95].item<float>(), (0.0f - 0.406f) / 0.225f, 1e-5);
 }
 
+TEST(ImageProcessorTest, EveryPixelIsNormalisedPerChannelIntoAnyLayoutOfOutput) {
+  Image img;
+  img.width = img.height = 32;
+  for (int i = 0; i < 32 * 32 * 3; ++i) img.rgb.push_back(static_cast<char>((i * 37 + i / 7) % 256));
+  ImageProcessorConfig config;
+  config.size = 32;
+  auto px = PreprocessImages({&img, &img}, config);
+  ASSERT_TRUE(px.ok()) << px.status();
+  // The formula on the HWC bytes, channels moved first.
+  auto bytes = torch::from_blob(img.rgb.data(), {32, 32, 3}, torch::kUInt8).to(torch::kFloat32).div(255.0f);
+  auto expected = ((bytes - torch::tensor({0.485f, 0.456f, 0.406f})) / torch::tensor({0.229f, 0.224f, 0.225f}))
+                      .permute({2, 0, 1});
+  EXPECT_TRUE(torch::allclose((*px)[1], expected, 1e-6, 1e-6));
+  // A strided view as the output (every other element of a larger tensor) gets the same values.
+  auto storage = torch::zeros({2, 3, 32, 32, 2});
+  ASSERT_TRUE(PreprocessImagesInto({&img, &img}, config, storage.select(4, 1)).ok());
+  EXPECT_TRUE(torch::equal(storage.select(4, 1), *px));
+  EXPECT_EQ(storage.select(4, 0).abs().sum().item<float>(), 0.0f);
+}
+
 TEST(ImageProcessorTest, RejectsAnImageWhoseBytesDoNotMatchItsSize) {
   Image img;
   img.width = 10;
