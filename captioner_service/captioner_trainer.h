@@ -56,7 +56,10 @@ struct CaptionerTrainOptions {
   // reached 0.91 / 0.90.
   std::vector<int64_t> vision_strides = {4, 2, 2, 1};
   int window_size = 6;         // DaViT window attention size
-  double vision_mlp_ratio = 4.0;  // DaViT MLP width / stage width (Florence-2's is 4)
+  // DaViT MLP width / stage width. Florence-2's is 4; in 9.25 minutes 4 gave P/R 0.83 / 0.84
+  // (4,059 steps, a slow spell of this VM), 2 gave 0.88 / 0.89 (4,760) and 1 0.88 / 0.89 (4,838,
+  // also in a slow spell, exact match 0.77 against 0.76): the steps are ~20% and ~25% cheaper.
+  double vision_mlp_ratio = 1.0;
   int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
   int vision_head_dim = 16;    // DaViT channels per attention head (and per channel group)
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
