@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <map>
 #include <memory>
+#include <thread>
 
 #include "absl/container/flat_hash_set.h"
 #include "common/hash.h"
@@ -71,21 +72,17 @@ void AddFrame(const env::Frame& frame, int grid, int stored_size, const absl::fl
 
 absl::StatusOr<std::vector<CaptionExample>> CollectFrames(const FrameCollectionOptions& options) {
   // Round r > 0 regenerates the split with a derived seed: new placements on its floor plans.
-  std::vector<env::GameSet> rounds;
   const auto round_seed = [&](uint64_t r) { return r == 0 ? options.seed : MixSeed(options.seed, 0x5eed, r); };
-  {
-    auto set = env::GameSet::Create(options.split, options.seed);
-    if (!set.ok()) return set.status();
-    rounds.push_back(std::move(*set));
-  }
-  const int split_size = rounds[0].size();
   const int games = options.max_games;
-  while (static_cast<int64_t>(rounds.size()) * split_size < games) {
+  std::vector<env::GameSet> rounds;
+  do {
     auto set = env::GameSet::Create(options.split, round_seed(rounds.size()));
     if (!set.ok()) return set.status();
     rounds.push_back(std::move(*set));
-  }
-  const int threads = std::max(1, options.threads);
+  } while (static_cast<int64_t>(rounds.size()) * rounds[0].size() < games);
+  const int split_size = rounds[0].size();
+  const int threads =
+      options.threads > 0 ? options.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   env::EnvOptions env_options;
   env_options.seed = options.seed;
   env_options.image_size = options.image_size;

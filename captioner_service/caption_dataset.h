@@ -42,8 +42,8 @@ struct FrameCollectionOptions {
   // never shows: open drawers, far receptacles).
   int random_steps_per_game = 6;
   size_t max_frames = 20000;
-  // Games rendered in parallel; the frames do not depend on it.
-  int threads = 1;
+  // Games rendered in parallel (0: one thread per core); the frames do not depend on it.
+  int threads = 0;
   // > 0: fill CaptionExample::regions on a region_grid × region_grid split of each frame.
   int region_grid = 0;
 };

@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <chrono>
-#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -101,13 +100,16 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     return absl::InvalidArgumentError(
         absl::StrCat("text_heads must divide the text width ", kTextWidth, ", got ", o.text_heads));
   }
-  if (!(o.vision_mlp_ratio > 0) || !std::isfinite(o.vision_mlp_ratio)) {
-    return absl::InvalidArgumentError(absl::StrCat("vision_mlp_ratio must be a positive number, got ", o.vision_mlp_ratio));
-  }
   if (o.vision_head_dim < 1) {
     return absl::InvalidArgumentError(absl::StrCat("vision_head_dim must be >= 1, got ", o.vision_head_dim));
   }
   if (o.threads < 1) return absl::InvalidArgumentError(absl::StrCat("threads must be >= 1, got ", o.threads));
+  // The architecture flags, checked by the config's own validation before minutes of frame
+  // collection (the vocabulary size is not known yet; any positive one checks the rest).
+  if (absl::Status valid = models::ValidateFlorence2Config(TinyCaptionerConfig(/*vocab_size=*/4, o), "captioner train");
+      !valid.ok()) {
+    return valid;
+  }
   std::error_code ec;
   std::filesystem::create_directories(o.out_dir, ec);
   if (ec) return absl::InvalidArgumentError(absl::StrCat("cannot create ", o.out_dir, ": ", ec.message()));
@@ -116,7 +118,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   fo.split = env::Split::kTrain;
   fo.max_games = o.max_games;
   fo.seed = env::kDefaultGenerationSeed;
-  fo.threads = std::max(1, o.threads);
+  fo.threads = o.threads;
   // Frames are kept at the model's input size (what the image processor would resize them to), so
   // that many fit in memory; the number of games bounds them.
   fo.stored_size = o.image_size;

@@ -2,7 +2,6 @@
 
 #include <chrono>
 #include <iostream>
-#include <thread>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_format.h"
@@ -99,7 +98,7 @@ int CaptionerTrain(const Args& args) {
     return Fail(absl::InvalidArgumentError("--vision-dims: four widths >= 1, --vision-depths: four counts >= 0, "
                                            "--vision-strides: four strides >= 1, --window >= 1"));
   }
-  // decay_fraction, vision_mlp_ratio, text_heads, vision_head_dim and threads are checked by TrainTinyCaptioner first.
+  // decay_fraction, the architecture (vision_mlp_ratio, text_heads, ...) and threads are checked by TrainTinyCaptioner first.
   if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
     return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
   }
@@ -135,7 +134,6 @@ int CaptionerEval(const Args& args) {
   fo.split = *split;
   fo.max_games = static_cast<int>(p.GetInt("games"));
   fo.max_frames = static_cast<size_t>(p.GetInt("max-frames"));
-  fo.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   auto frames = captioner::CollectFrames(fo);
   if (!frames.ok()) return Fail(frames.status());
   const auto settings = SettingsFromFlags(p);

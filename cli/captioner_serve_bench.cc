@@ -5,9 +5,9 @@
 #include <chrono>
 #include <fstream>
 #include <iostream>
+#include <thread>
 
 #include <torch/torch.h>
-#include <thread>
 
 #include "absl/strings/str_format.h"
 #include "absl/strings/strip.h"
@@ -115,7 +115,6 @@ int BenchCaptioner(const Args& args) {
   captioner::FrameCollectionOptions fo;
   fo.split = env::Split::kValidUnseen;
   fo.max_games = 134;
-  fo.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   fo.max_frames = static_cast<size_t>(std::max<int64_t>(16, p.GetInt("frames")));
   auto frames = captioner::CollectFrames(fo);
   if (!frames.ok()) return Fail(frames.status());
