@@ -34,6 +34,8 @@ constexpr int64_t kTextWidth = 128;  // d_model of the tiny BART and the project
 models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerTrainOptions& o) {
   models::Florence2Config c = models::TinyFlorence2Config(vocab_size, kTextWidth, /*layers=*/2, o.text_heads,
                                                           /*ffn_dim=*/256, o.window_size);
+  c.text.encoder_layers = o.text_encoder_layers;
+  c.text.decoder_layers = o.text_decoder_layers;
   const std::vector<int64_t>& dims = o.vision_dims;
   c.vision.embed_dim = dims;
   // Heads (and channel groups) of vision_head_dim channels, at most 4: with 16, {32, 32, 64, 128}
@@ -102,6 +104,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   }
   if (o.vision_head_dim < 1) {
     return absl::InvalidArgumentError(absl::StrCat("vision_head_dim must be >= 1, got ", o.vision_head_dim));
+  }
+  if (!(o.ema_decay >= 0 && o.ema_decay < 1)) {
+    return absl::InvalidArgumentError(absl::StrCat("ema_decay must be in [0, 1), got ", o.ema_decay));
   }
   if (o.threads < 1) return absl::InvalidArgumentError(absl::StrCat("threads must be >= 1, got ", o.threads));
   // The architecture flags, checked by the config's own validation before minutes of frame
@@ -312,6 +317,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   // [group][shard]: each shard's gradients laid out like its group's buffer, reused every step.
   std::vector<std::vector<torch::Tensor>> shard_grads;
   std::unique_ptr<torch::optim::AdamW> opt;
+  std::vector<torch::Tensor> averaged;  // [group]: the moving average of its buffer (ema_decay > 0)
   Rng rng(o.seed);
   const double budget_s = o.minutes * 60.0;
   const double train_start = elapsed();
@@ -469,6 +475,14 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     static_cast<torch::optim::AdamWOptions&>(opt->param_groups()[1].options()).lr(lr * o.vision_lr_scale);
     torch::nn::utils::clip_grad_norm_(buffers, 1.0);
     opt->step();
+    if (o.ema_decay > 0) {
+      torch::NoGradGuard no_grad;
+      for (size_t g = 0; g < flat_groups.size(); ++g) {
+        const torch::Tensor& trained = flat_groups[g]->buffer();
+        if (averaged.size() <= g) averaged.push_back(trained.detach().clone());
+        else averaged[g].mul_(o.ema_decay).add_(trained.detach(), 1 - o.ema_decay);
+      }
+    }
     t_update += elapsed() - t_update_start;
     t_step += elapsed() - t_begin;
     double l = 0, aux_l = 0;
@@ -485,6 +499,10 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                           shards, 1e3 * t_vision / (step + 1), 1e3 * t_shard / (step + 1), 1e3 * t_update / (step + 1)));
     }
   }
+  if (!averaged.empty()) {
+    torch::NoGradGuard no_grad;
+    for (size_t g = 0; g < averaged.size(); ++g) flat_groups[g]->buffer().detach().copy_(averaged[g]);
+  }
   model->eval();
   model->SetTrainable(false);
   if (absl::Status s = model->SaveFolder(o.out_dir); !s.ok()) return s;
@@ -495,8 +513,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
                          {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
                          {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},
                          {"vision_strides", o.vision_strides}, {"window_size", o.window_size}, {"vision_mlp_ratio", o.vision_mlp_ratio},
-                         {"threads", shards}, {"decay_fraction", o.decay_fraction},
-                         {"text_heads", o.text_heads}, {"vision_head_dim", o.vision_head_dim}};
+                         {"threads", shards}, {"decay_fraction", o.decay_fraction}, {"ema_decay", o.ema_decay},
+                         {"text_heads", o.text_heads}, {"text_encoder_layers", o.text_encoder_layers}, {"text_decoder_layers", o.text_decoder_layers}, {"vision_head_dim", o.vision_head_dim}};
   std::ofstream(o.out_dir + "/training_info.json") << info.dump(1) << "\n";
   say(absl::StrFormat("captioner: %d steps, loss %.3f, saved to %s (%.0f s)", step, ema, o.out_dir, elapsed()));
   return absl::OkStatus();

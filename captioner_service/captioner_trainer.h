@@ -61,11 +61,16 @@ struct CaptionerTrainOptions {
   // also in a slow spell, exact match 0.77 against 0.76): the steps are ~20% and ~25% cheaper.
   double vision_mlp_ratio = 1.0;
   int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
+  int text_encoder_layers = 2;  // BART encoder layers (over the image tokens and the prompt)
+  int text_decoder_layers = 2;
   int vision_head_dim = 16;    // DaViT channels per attention head (and per channel group)
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   // Not kept: drawing half of each batch in proportion to the frames' last caption losses. At
   // 4,600 steps it fitted the train frames better (P/R 0.93 / 0.96 against 0.91 / 0.94) but not
   // valid_unseen (0.86 / 0.86 against 0.88 / 0.86).
+  // > 0: the saved weights are an exponential moving average of the trained ones, updated after
+  // every step with this decay (0.999 averages over about the last 1,000 steps).
+  double ema_decay = 0.0;
   uint64_t seed = 1;
   // Worker threads: each computes the loss and gradients of 1/threads of every batch with one
   // intra-op thread, and their gradients are summed in a fixed order (data parallelism: the same

@@ -58,8 +58,11 @@ int CaptionerTrain(const Args& args) {
   p.AddInt("window", d.window_size, "DaViT window attention size");
   p.AddDouble("vision-mlp-ratio", d.vision_mlp_ratio, "DaViT MLP width relative to the stage width (Florence-2: 4)");
   p.AddInt("text-heads", d.text_heads, "attention heads of the text encoder and decoder (must divide 128)");
+  p.AddInt("encoder-layers", d.text_encoder_layers, "text encoder layers");
+  p.AddInt("decoder-layers", d.text_decoder_layers, "text decoder layers");
   p.AddInt("vision-head-dim", d.vision_head_dim, "DaViT channels per attention head (1 to 4 heads a stage)");
   p.AddDouble("decay-fraction", d.decay_fraction, "last fraction of the budget over which the learning rate decays to 0");
+  p.AddDouble("ema-decay", d.ema_decay, "save a moving average of the weights with this decay per step (0 = off)");
   p.AddDouble("vision-lr-scale", d.vision_lr_scale, "vision-side learning rate relative to --lr");
   p.AddInt("threads", d.threads, "data-parallel worker threads, one core each (each takes 1/N of every batch)");
   p.AddInt("max-steps", d.max_steps, "stop after this many steps (the schedule then follows steps)");
@@ -76,6 +79,7 @@ int CaptionerTrain(const Args& args) {
   o.aux_weight = p.GetDouble("aux-weight");
   o.vision_lr_scale = p.GetDouble("vision-lr-scale");
   o.decay_fraction = p.GetDouble("decay-fraction");
+  o.ema_decay = p.GetDouble("ema-decay");
   o.aux_first_stage = static_cast<int>(p.GetInt("aux-first-stage"));
   o.max_steps = static_cast<int>(p.GetInt("max-steps"));
   o.threads = static_cast<int>(p.GetInt("threads"));
@@ -83,6 +87,8 @@ int CaptionerTrain(const Args& args) {
   o.vision_mlp_ratio = p.GetDouble("vision-mlp-ratio");
   o.text_heads = static_cast<int>(p.GetInt("text-heads"));
   o.vision_head_dim = static_cast<int>(p.GetInt("vision-head-dim"));
+  o.text_encoder_layers = static_cast<int>(p.GetInt("encoder-layers"));
+  o.text_decoder_layers = static_cast<int>(p.GetInt("decoder-layers"));
   auto int_list = [&](const std::string& flag, int64_t min, std::vector<int64_t>* out) {
     out->clear();
     for (absl::string_view d : absl::StrSplit(p.GetString(flag), ',', absl::SkipEmpty())) {

@@ -83,11 +83,14 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   o.max_games = 2;
   o.max_steps = 3;
   o.batch_size = 4;
+  o.text_encoder_layers = 1;  // unlike the decoder's 2: the folder must say which is which
   ASSERT_TRUE(TrainTinyCaptioner(o).ok());
   auto model = models::Florence2ModelImpl::FromFolder(dir);
   ASSERT_TRUE(model.ok()) << model.status();
   EXPECT_EQ((*model)->config().vision.embed_dim, o.vision_dims);
   EXPECT_EQ((*model)->config().vision.depths, o.vision_depths);
+  EXPECT_EQ((*model)->config().text.encoder_layers, 1);
+  EXPECT_EQ((*model)->config().text.decoder_layers, 2);
   std::ifstream info(dir + "/training_info.json");
   auto j = nlohmann::json::parse(info);
   EXPECT_EQ(j["steps"], 3);
@@ -145,6 +148,49 @@ TEST(CaptionerTrainerTest, DataParallelThreadsTakeTheSameStepsAsOne) {
     EXPECT_NEAR(sharded.first, one.first, 1e-6 * one.first) << threads << " threads";
     EXPECT_NEAR(sharded.second, one.second, 1e-6 * one.second) << threads << " threads";
   }
+}
+
+// With ema_decay the folder holds the average, not the last step's weights: the same seed without
+// it saves different weights; a decay of 1 (never moving) is refused.
+TEST(CaptionerTrainerTest, EmaDecaySavesTheAverageOfTheWeights) {
+  auto train = [](double ema_decay, const std::string& name) -> std::vector<torch::Tensor> {
+    const std::string dir = (std::filesystem::temp_directory_path() / name).string();
+    std::filesystem::remove_all(dir);
+    CaptionerTrainOptions o;
+    o.out_dir = dir;
+    o.max_games = 2;
+    o.max_steps = 4;
+    o.batch_size = 4;
+    o.learning_rate = 0.02;
+    o.ema_decay = ema_decay;
+    const absl::Status trained = TrainTinyCaptioner(o);
+    if (ema_decay >= 1) {
+      EXPECT_EQ(trained.code(), absl::StatusCode::kInvalidArgument);
+      EXPECT_NE(trained.message().find("ema_decay"), std::string::npos) << trained;
+      return {};
+    }
+    EXPECT_TRUE(trained.ok()) << trained;
+    auto model = models::Florence2ModelImpl::FromFolder(dir);
+    EXPECT_TRUE(model.ok()) << model.status();
+    std::ifstream info(dir + "/training_info.json");
+    EXPECT_EQ(nlohmann::json::parse(info)["ema_decay"], ema_decay);
+    std::vector<torch::Tensor> weights;
+    for (const auto& p : (*model)->parameters()) weights.push_back(p.detach().clone());
+    std::filesystem::remove_all(dir);
+    return weights;
+  };
+  const auto last = train(0, "viper_trainer_ema0");
+  const auto again = train(0, "viper_trainer_ema0b");
+  const auto averaged = train(0.5, "viper_trainer_ema05");
+  ASSERT_EQ(last.size(), averaged.size());
+  ASSERT_EQ(last.size(), again.size());
+  int differing = 0;
+  for (size_t i = 0; i < last.size(); ++i) {
+    EXPECT_TRUE(torch::equal(last[i], again[i])) << i;  // a run repeats, so the difference is the average's
+    differing += !torch::allclose(last[i], averaged[i]);
+  }
+  EXPECT_GT(differing, static_cast<int>(last.size()) / 2);
+  EXPECT_TRUE(train(1.0, "viper_trainer_ema1").empty());
 }
 
 TEST(CaptionerTrainerTest, DecoderRunsSplitOffLongTargetsWhenPaddingCostsMoreThanAPass) {
