@@ -61,15 +61,20 @@ struct CaptionerTrainOptions {
   // also in a slow spell, exact match 0.77 against 0.76): the steps are ~20% and ~25% cheaper.
   double vision_mlp_ratio = 1.0;
   int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
-  int text_encoder_layers = 2;  // BART encoder layers (over the image tokens and the prompt)
-  int text_decoder_layers = 2;
+  // BART encoder layers (over the image tokens and the prompt) and decoder layers. In 9.25
+  // minutes 2 and 2 gave P/R 0.89 / 0.89 (4,900 steps), 1 and 2 0.915 / 0.896 (5,384), 1 and 1
+  // 0.914 / 0.893 (6,361 steps at ~87 ms against ~114). With 1 and 1, a second stage-3 DaViT block
+  // (--vision-depths 0,1,1,2) did worse: 0.88 / 0.87 in 4,825 steps (a slow spell).
+  int text_encoder_layers = 1;
+  int text_decoder_layers = 1;
   int vision_head_dim = 16;    // DaViT channels per attention head (and per channel group)
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's
   // Not kept: drawing half of each batch in proportion to the frames' last caption losses. At
   // 4,600 steps it fitted the train frames better (P/R 0.93 / 0.96 against 0.91 / 0.94) but not
   // valid_unseen (0.86 / 0.86 against 0.88 / 0.86).
   // > 0: the saved weights are an exponential moving average of the trained ones, updated after
-  // every step with this decay (0.999 averages over about the last 1,000 steps).
+  // every step with this decay (0.999 averages over about the last 1,000 steps). With one encoder
+  // and one decoder layer 0.999 moved P/R from 0.914 / 0.893 to 0.925 / 0.889.
   double ema_decay = 0.0;
   uint64_t seed = 1;
   // Worker threads: each computes the loss and gradients of 1/threads of every batch with one

@@ -83,14 +83,15 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   o.max_games = 2;
   o.max_steps = 3;
   o.batch_size = 4;
-  o.text_encoder_layers = 1;  // unlike the decoder's 2: the folder must say which is which
+  o.text_encoder_layers = 2;  // unlike the decoder's 1: the folder must say which is which
+  o.text_decoder_layers = 1;
   ASSERT_TRUE(TrainTinyCaptioner(o).ok());
   auto model = models::Florence2ModelImpl::FromFolder(dir);
   ASSERT_TRUE(model.ok()) << model.status();
   EXPECT_EQ((*model)->config().vision.embed_dim, o.vision_dims);
   EXPECT_EQ((*model)->config().vision.depths, o.vision_depths);
-  EXPECT_EQ((*model)->config().text.encoder_layers, 1);
-  EXPECT_EQ((*model)->config().text.decoder_layers, 2);
+  EXPECT_EQ((*model)->config().text.encoder_layers, 2);
+  EXPECT_EQ((*model)->config().text.decoder_layers, 1);
   std::ifstream info(dir + "/training_info.json");
   auto j = nlohmann::json::parse(info);
   EXPECT_EQ(j["steps"], 3);
