@@ -63,7 +63,8 @@ struct CaptionerTrainOptions {
   int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
   // BART encoder layers (over the image tokens and the prompt) and decoder layers. In 9.25
   // minutes 2 and 2 gave P/R 0.89 / 0.89 (4,900 steps), 1 and 2 0.915 / 0.896 (5,384), 1 and 1
-  // 0.914 / 0.893 (6,361 steps at ~87 ms against ~114). With 1 and 1, a second stage-3 DaViT block
+  // 0.914 / 0.893 (6,361 steps at ~87 ms against ~114); as the default, seeds 1, 2, 3 gave 0.928 /
+  // 0.903, 0.898 / 0.891 and 0.903 / 0.901. With 1 and 1, a second stage-3 DaViT block
   // (--vision-depths 0,1,1,2) did worse: 0.88 / 0.87 in 4,825 steps (a slow spell).
   int text_encoder_layers = 1;
   int text_decoder_layers = 1;
