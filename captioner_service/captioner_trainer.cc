@@ -32,10 +32,9 @@ constexpr int64_t kTextWidth = 128;  // d_model of the tiny BART and the project
 
 // A tiny Florence-2: the base's four-stage DaViT layout and BART encoder-decoder, small widths.
 models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerTrainOptions& o) {
-  models::Florence2Config c = models::TinyFlorence2Config(vocab_size, kTextWidth, /*layers=*/2, o.text_heads,
+  models::Florence2Config c = models::TinyFlorence2Config(vocab_size, kTextWidth, o.text_encoder_layers, o.text_heads,
                                                           /*ffn_dim=*/256, o.window_size);
-  c.text.encoder_layers = o.text_encoder_layers;
-  c.text.decoder_layers = o.text_decoder_layers;
+  c.text.decoder_layers = o.text_decoder_layers;  // TinyFlorence2Config gives both sides the same depth
   const std::vector<int64_t>& dims = o.vision_dims;
   c.vision.embed_dim = dims;
   // Heads (and channel groups) of vision_head_dim channels, at most 4: with 16, {32, 32, 64, 128}
