@@ -75,14 +75,20 @@ TEST(CaptionDatasetTest, FramesDoNotDependOnTheThreadCount) {
   EXPECT_EQ(capped->back().hash, (*one)[4].hash);
 }
 
-TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
-  const std::string dir = (std::filesystem::temp_directory_path() / "viper_trainer_test").string();
-  std::filesystem::remove_all(dir);
+// Options for a few steps on 2 games into a fresh temporary folder named `name`.
+CaptionerTrainOptions FewStepOptions(const std::string& name, int steps, int batch_size) {
   CaptionerTrainOptions o;
-  o.out_dir = dir;
+  o.out_dir = (std::filesystem::temp_directory_path() / name).string();
+  std::filesystem::remove_all(o.out_dir);
   o.max_games = 2;
-  o.max_steps = 3;
-  o.batch_size = 4;
+  o.max_steps = steps;
+  o.batch_size = batch_size;
+  return o;
+}
+
+TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
+  CaptionerTrainOptions o = FewStepOptions("viper_trainer_test", 3, 4);
+  const std::string dir = o.out_dir;
   o.text_encoder_layers = 2;  // unlike the decoder's 1: the folder must say which is which
   o.text_decoder_layers = 1;
   ASSERT_TRUE(TrainTinyCaptioner(o).ok());
@@ -126,13 +132,8 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
 // the same seed repeats exactly (the presence heads are seeded too).
 TEST(CaptionerTrainerTest, DataParallelThreadsTakeTheSameStepsAsOne) {
   auto train = [](int threads, const std::string& name) {
-    const std::string dir = (std::filesystem::temp_directory_path() / name).string();
-    std::filesystem::remove_all(dir);
-    CaptionerTrainOptions o;
-    o.out_dir = dir;
-    o.max_games = 2;
-    o.max_steps = 3;
-    o.batch_size = 5;  // shards of 3 + 2 and 2 + 2 + 1
+    CaptionerTrainOptions o = FewStepOptions(name, 3, /*batch_size=*/5);  // shards of 3 + 2 and 2 + 2 + 1
+    const std::string dir = o.out_dir;
     o.learning_rate = 0.02;  // large, so that a wrong gradient shows in the later steps' losses
     o.threads = threads;
     EXPECT_TRUE(TrainTinyCaptioner(o).ok());
@@ -155,13 +156,8 @@ TEST(CaptionerTrainerTest, DataParallelThreadsTakeTheSameStepsAsOne) {
 // it saves different weights; a decay of 1 (never moving) is refused.
 TEST(CaptionerTrainerTest, EmaDecaySavesTheAverageOfTheWeights) {
   auto train = [](double ema_decay, const std::string& name) -> std::vector<torch::Tensor> {
-    const std::string dir = (std::filesystem::temp_directory_path() / name).string();
-    std::filesystem::remove_all(dir);
-    CaptionerTrainOptions o;
-    o.out_dir = dir;
-    o.max_games = 2;
-    o.max_steps = 4;
-    o.batch_size = 4;
+    CaptionerTrainOptions o = FewStepOptions(name, 4, 4);
+    const std::string dir = o.out_dir;
     o.learning_rate = 0.02;
     o.ema_decay = ema_decay;
     const absl::Status trained = TrainTinyCaptioner(o);
