@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -46,7 +47,14 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerT
   c.vision.patch_stride = o.vision_strides;
   c.vision.mlp_ratio = o.vision_mlp_ratio;
   c.vision.projection_dim = kTextWidth;
-  c.text.max_position_embeddings = 128;
+  // Positions for the encoder's input (the image tokens and the prompt, ~10 words) and the
+  // decoder's targets (~40 words at most): at least 128, more for finer image-token grids.
+  int64_t grid = o.image_size;
+  for (size_t s = 0; s < o.vision_strides.size(); ++s) {
+    const int64_t kernel = s == 0 ? 7 : 3, pad = s == 0 ? 3 : 1;
+    grid = (grid + 2 * pad - kernel) / std::max<int64_t>(1, o.vision_strides[s]) + 1;
+  }
+  c.text.max_position_embeddings = std::max<int64_t>(128, (1 + grid * grid + 32 + 63) / 64 * 64);
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
   c.text.pad_token_id = 0;
   c.text.bos_token_id = 1;
@@ -165,31 +173,24 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   model->SetTrainable(true);
   model->train();
 
-  // Pixels once for all frames; targets as [bos] words [eos], decoder input shifted right.
-  // The worker threads of the data-parallel steps (below); first they normalise the frames (already
-  // at the input size), each a contiguous part.
+  // The worker threads of the data-parallel steps (below).
   const int shards = std::clamp(o.threads, 1, o.batch_size);
   ParallelRunner runner(shards, [] { torch::set_num_threads(1); });
-  // One tensor, each thread filling its own rows.
-  torch::Tensor pixels = torch::empty({static_cast<int64_t>(frames->size()), 3, proc.size, proc.size});
-  {
-    std::vector<absl::Status> part_status(shards);
-    const size_t per_part = (frames->size() + shards - 1) / shards;
-    const absl::Status run = runner.Run([&](int part) {
-      const size_t begin = std::min(frames->size(), part * per_part);
-      const size_t end = std::min(frames->size(), begin + per_part);
-      std::vector<const Image*> ptrs;
-      for (size_t i = begin; i < end; ++i) ptrs.push_back(&(*frames)[i].image);
-      part_status[part] = PreprocessImagesInto(ptrs, proc, pixels.narrow(0, begin, end - begin));
-    });
-    if (!run.ok()) return absl::InternalError(absl::StrCat("preprocessing frames: ", run.message()));
-    for (const absl::Status& st : part_status) {
-      if (!st.ok()) return st;
+  // The frames stay RGB8 at the input size (a quarter of float32's memory); each shard normalises
+  // its own frames with the image processor's code, so training sees what captioning sees (the
+  // losses are the same to the last digit as with all frames normalised up front). That took ~5 s
+  // at 96 px (~18 s at 144), and the process peaked at 3.76 GB against 1.23 GB now.
+  for (size_t i = 0; i < frames->size(); ++i) {
+    const Image& img = (*frames)[i].image;
+    if (img.width != proc.size || img.height != proc.size ||
+        img.rgb.size() != static_cast<size_t>(proc.size) * proc.size * 3) {
+      return absl::InternalError(absl::StrCat("frame ", i, " is ", img.width, "x", img.height, ", not the input size ",
+                                              proc.size));
     }
   }
-  for (auto& ex : *frames) std::string().swap(ex.image.rgb);  // no longer needed
-  say(absl::StrFormat("captioner: preprocessed %d frames to %dx%d (%.0f s)", N_frames(frames), o.image_size,
-                      o.image_size, elapsed()));
+  say(absl::StrFormat("captioner: %d frames kept as RGB8 at %dx%d (%.0f MB)", N_frames(frames), o.image_size,
+                      o.image_size, frames->size() * 3.0 * proc.size * proc.size / 1e6));
+  // Targets as [bos] words [eos], decoder input shifted right.
   const auto& tc = config.text;
   std::vector<std::vector<int64_t>> targets;
   size_t max_len = 0;
@@ -320,8 +321,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   Rng rng(o.seed);
   const double budget_s = o.minutes * 60.0;
   const double train_start = elapsed();
-  double ema = 0, aux_ema = 0;
-  // Seconds: shard 0's vision forward and forward+backward, the optimiser update, the whole step.
+  double ema = 0, aux_ema = 0, grad_norm_ema = 0;
+  int clipped_steps = 0;  // steps whose gradient norm exceeded the clip (1.0)
+  // Seconds: shard 0's pixels and vision forward, its forward+backward, the optimiser update, the whole step.
   double t_vision = 0, t_shard = 0, t_update = 0, t_step = 0;
   // One shard's summed loss, normalised by the whole batch's token and frame counts so that the
   // shards' losses (and gradients) add up to the batch's.
@@ -329,7 +331,10 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     double caption = 0, aux = 0;
     std::vector<torch::Tensor> grads;
   };
-  auto run_shard = [&](const std::vector<int64_t>& idx, double batch_tokens, bool timed) {
+  std::vector<torch::Tensor> shard_pixels;  // [batch_size, 3, size, size] per shard
+  for (int sh = 0; sh < shards; ++sh) shard_pixels.push_back(torch::empty({o.batch_size, 3, proc.size, proc.size}));
+  auto run_shard = [&](int shard, const std::vector<int64_t>& idx, double batch_tokens) {
+    const bool timed = shard == 0;
     ShardResult r;
     const double t_start = elapsed();
     // idx comes longest target first (the shards are built in that order), as the decoder runs
@@ -338,7 +343,13 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     auto index = torch::tensor(idx, torch::kInt64);
     torch::Tensor loss, caption_loss;
     std::vector<models::DaViTFeatures> stages;
-    auto image_tokens = model->EncodeImage(pixels.index_select(0, index), &stages);
+    std::vector<const Image*> images;
+    for (int64_t i : idx) images.push_back(&(*frames)[i].image);
+    // The shard's buffer, reused every step (its graph is gone once the gradients are computed).
+    torch::Tensor pixels = shard_pixels[shard].narrow(0, 0, n);
+    const absl::Status preprocessed = PreprocessImagesInto(images, proc, pixels);
+    TORCH_CHECK(preprocessed.ok(), "preprocessing a batch: ", preprocessed.ToString());  // sizes checked above
+    auto image_tokens = model->EncodeImage(pixels, &stages);
     if (timed) t_vision += elapsed() - t_start;
     auto enc = model->EncodeWithImageTokens(image_tokens, prompt_t.expand({n, prompt_t.size(1)}));
     // The decoder runs over consecutive runs of frames, each only as long as its longest target
@@ -428,7 +439,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     }
     std::vector<ShardResult> results(shards);
     const absl::Status ran = runner.Run([&](int sh) {
-      results[sh] = run_shard(shard_idx[sh], batch_tokens, /*timed=*/sh == 0);
+      results[sh] = run_shard(sh, shard_idx[sh], batch_tokens);
       if (!flat_groups.empty()) flatten_shard(sh, results[sh]);  // from step 1 on, in parallel
     });
     if (!ran.ok()) return absl::InternalError(absl::StrCat("captioner training step ", step, ": ", ran.message()));
@@ -472,7 +483,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     const double lr = o.learning_rate * std::min(1.0, (step + 1) / 50.0) * decay;
     static_cast<torch::optim::AdamWOptions&>(opt->param_groups()[0].options()).lr(lr);
     static_cast<torch::optim::AdamWOptions&>(opt->param_groups()[1].options()).lr(lr * o.vision_lr_scale);
-    torch::nn::utils::clip_grad_norm_(buffers, 1.0);
+    const double grad_norm = torch::nn::utils::clip_grad_norm_(buffers, 1.0);
+    grad_norm_ema = step == 0 ? grad_norm : 0.95 * grad_norm_ema + 0.05 * grad_norm;
+    clipped_steps += grad_norm > 1.0;
     opt->step();
     if (o.ema_decay > 0) {
       torch::NoGradGuard no_grad;
@@ -492,8 +505,9 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     ema = step == 0 ? l : 0.95 * ema + 0.05 * l;
     aux_ema = step == 0 ? aux_l : 0.95 * aux_ema + 0.05 * aux_l;
     if (step % 50 == 0) {
-      say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  lr %.2g  %.1f steps/s  %.0f s  "
-                          "(ms/step %.0f: shard 0 of %d vision fwd %.0f, fwd+bwd %.0f; update %.0f)", step, ema, aux_ema, lr,
+      say(absl::StrFormat("captioner: step %d  loss %.3f  aux %.3f  lr %.2g  grad norm %.2f (%.0f%% of steps clipped)  "
+                          "%.1f steps/s  %.0f s  (ms/step %.0f: shard 0 of %d vision fwd %.0f, fwd+bwd %.0f; update %.0f)",
+                          step, ema, aux_ema, lr, grad_norm_ema, 100.0 * clipped_steps / (step + 1),
                           (step + 1) / std::max(1e-9, elapsed() - train_start), elapsed(), 1e3 * t_step / (step + 1),
                           shards, 1e3 * t_vision / (step + 1), 1e3 * t_shard / (step + 1), 1e3 * t_update / (step + 1)));
     }

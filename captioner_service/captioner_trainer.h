@@ -77,6 +77,10 @@ struct CaptionerTrainOptions {
   // every step with this decay (0.999 averages over about the last 1,000 steps). With one encoder
   // and one decoder layer 0.999 moved P/R from 0.914 / 0.893 to 0.925 / 0.889.
   double ema_decay = 0.0;
+  // Not kept (seed 1, 9.25 minutes, against 0.928 / 0.903 without): weighting the caption loss 3x
+  // on the words of object names and the word after each (which decides whether a list goes on)
+  // gave P/R 0.900 / 0.900 (6,407 steps); label smoothing 0.1 gave 0.863 / 0.869 (6,106); a peak
+  // learning rate of 2e-3 gave 0.869 / 0.878 (5,330 steps, a slow spell).
   uint64_t seed = 1;
   // Worker threads: each computes the loss and gradients of 1/threads of every batch with one
   // intra-op thread, and their gradients are summed in a fixed order (data parallelism: the same

@@ -83,11 +83,12 @@ absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const
                                                    c10::str(out.sizes()), " for ", images.size(), " images of ", s,
                                                    "x", s));
   }
-  // In float32 and in HF's order: x / 255, then (x - mean) / std.
-  float mean[3], stdv[3];
+  // In float32 and in HF's order: x / 255, then (x - mean) / std; a table of the 256 values per
+  // channel, computed that way, is the same result at a lookup per pixel.
+  float normalised[3][256];
   for (int ch = 0; ch < 3; ++ch) {
-    mean[ch] = static_cast<float>(config.mean[ch]);
-    stdv[ch] = static_cast<float>(config.std[ch]);
+    const float mean = static_cast<float>(config.mean[ch]), stdv = static_cast<float>(config.std[ch]);
+    for (int v = 0; v < 256; ++v) normalised[ch][v] = (static_cast<float>(v) / 255.0f - mean) / stdv;
   }
   torch::Tensor dst = out.is_contiguous() ? out : torch::empty_like(out, torch::MemoryFormat::Contiguous);
   float* base = dst.data_ptr<float>();
@@ -106,7 +107,7 @@ absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const
     // HWC uint8 -> CHW float, normalised.
     float* chw = base + i * 3 * plane;
     for (size_t p = 0; p < plane; ++p) {
-      for (int ch = 0; ch < 3; ++ch) chw[ch * plane + p] = (hwc[p * 3 + ch] / 255.0f - mean[ch]) / stdv[ch];
+      for (int ch = 0; ch < 3; ++ch) chw[ch * plane + p] = normalised[ch][hwc[p * 3 + ch]];
     }
   }
   if (!dst.is_same(out)) out.copy_(dst);
