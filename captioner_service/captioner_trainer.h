@@ -15,13 +15,15 @@ namespace viper::captioner {
 struct CaptionerTrainOptions {
   std::string out_dir;
   // The tiny model's input size (the real Florence-2 uses 768): 96 takes half the time of 128 per
-  // step and did as well per step, so it gets twice the steps in the budget.
+  // step and did as well per step, so it gets twice the steps in the budget. 144 px with a stem
+  // stride of 6 (the same token grids, about the same cost a step) gave 0.896 / 0.886 in 9.25
+  // minutes (5,390 steps) against 0.928 / 0.903.
   int image_size = 96;
   // Wall-clock budget of the optimisation loop; with collecting the frames (~20 s) and saving, a
   // run of the defaults takes under 10 minutes.
   double minutes = 9.25;
   int max_steps = 1000000;
-  int batch_size = 32;
+  int batch_size = 32;  // 48 (with lr 1.8e-3): 0.888 / 0.891 in 4,220 steps; 16: worse (0.85)
   // Without the presence loss 2e-3 stalled on the text prior; with it 1.5e-3 and 6e-4 did alike,
   // and 2.5e-3 learnt slower (caption loss 0.63 against 0.30 at step 1,800).
   double learning_rate = 1.5e-3;
@@ -64,7 +66,7 @@ struct CaptionerTrainOptions {
   // BART encoder layers (over the image tokens and the prompt) and decoder layers. In 9.25
   // minutes 2 and 2 gave P/R 0.89 / 0.89 (4,900 steps), 1 and 2 0.915 / 0.896 (5,384), 1 and 1
   // 0.914 / 0.893 (6,361 steps at ~87 ms against ~114); as the default, seeds 1, 2, 3 gave 0.928 /
-  // 0.903, 0.898 / 0.891 and 0.903 / 0.901. With 1 and 1, a second stage-3 DaViT block
+  // 0.903, 0.898 / 0.891, 0.903 / 0.901 and (seed 4) 0.894 / 0.885. With 1 and 1, a second stage-3 DaViT block
   // (--vision-depths 0,1,1,2) did worse: 0.88 / 0.87 in 4,825 steps (a slow spell).
   int text_encoder_layers = 1;
   int text_decoder_layers = 1;
@@ -80,7 +82,9 @@ struct CaptionerTrainOptions {
   // Not kept (seed 1, 9.25 minutes, against 0.928 / 0.903 without): weighting the caption loss 3x
   // on the words of object names and the word after each (which decides whether a list goes on)
   // gave P/R 0.900 / 0.900 (6,407 steps); label smoothing 0.1 gave 0.863 / 0.869 (6,106); a peak
-  // learning rate of 2e-3 gave 0.869 / 0.878 (5,330 steps, a slow spell).
+  // learning rate of 2e-3 gave 0.869 / 0.878 (5,330 steps, a slow spell); applying captioning's
+  // repetition penalty (1.08) to the teacher-forced logits, so that the model learns what the
+  // penalty will leave, gave 0.905 / 0.898 (6,029 steps).
   uint64_t seed = 1;
   // Worker threads: each computes the loss and gradients of 1/threads of every batch with one
   // intra-op thread, and their gradients are summed in a fixed order (data parallelism: the same
