@@ -31,6 +31,18 @@ int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) { return stat
 
 constexpr int64_t kTextWidth = 128;  // d_model of the tiny BART and the projector's output
 
+// Each DaViT stage's feature grid side, as the patch-embedding convs (kernel 7 pad 3, then kernel 3
+// pad 1) produce it from an image_size square (strides below 1 count as 1; validation refuses them).
+std::vector<int> StageGrids(int image_size, const std::vector<int64_t>& strides) {
+  std::vector<int> grids;
+  int g = image_size;
+  for (size_t s = 0; s < strides.size(); ++s) {
+    const int kernel = s == 0 ? 7 : 3, pad = s == 0 ? 3 : 1;
+    grids.push_back(g = (g + 2 * pad - kernel) / static_cast<int>(std::max<int64_t>(1, strides[s])) + 1);
+  }
+  return grids;
+}
+
 // A tiny Florence-2: the base's four-stage DaViT layout and BART encoder-decoder, small widths.
 models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerTrainOptions& o) {
   models::Florence2Config c = models::TinyFlorence2Config(vocab_size, kTextWidth, o.text_encoder_layers, o.text_heads,
@@ -49,11 +61,8 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerT
   c.vision.projection_dim = kTextWidth;
   // Positions for the encoder's input (the image tokens and the prompt, ~10 words) and the
   // decoder's targets (~40 words at most): at least 128, more for finer image-token grids.
-  int64_t grid = o.image_size;
-  for (size_t s = 0; s < o.vision_strides.size(); ++s) {
-    const int64_t kernel = s == 0 ? 7 : 3, pad = s == 0 ? 3 : 1;
-    grid = (grid + 2 * pad - kernel) / std::max<int64_t>(1, o.vision_strides[s]) + 1;
-  }
+  const std::vector<int> grids = StageGrids(o.image_size, o.vision_strides);
+  const int64_t grid = grids.empty() ? o.image_size : grids.back();
   c.text.max_position_embeddings = std::max<int64_t>(128, (1 + grid * grid + 32 + 63) / 64 * 64);
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
   c.text.pad_token_id = 0;
@@ -135,15 +144,12 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   // that many fit in memory; the number of games bounds them.
   fo.stored_size = o.image_size;
   fo.max_frames = std::numeric_limits<size_t>::max();
-  // Each stage's feature grid, as the patch-embedding convs (kernel 7 pad 3, then kernel 3 pad 1)
-  // produce it. Regions are counted on the finest grid that is supervised.
+  // Each stage's feature grid; regions are counted on the finest grid that is supervised.
   if (o.vision_strides.size() != 4) return absl::InvalidArgumentError("vision_strides: four strides expected");
-  std::vector<int> stage_grid;
-  for (int s = 0, g = o.image_size; s < 4; ++s) {
-    const int kernel = s == 0 ? 7 : 3, pad = s == 0 ? 3 : 1;
-    if (o.vision_strides[s] < 1) return absl::InvalidArgumentError("vision_strides must be >= 1");
-    stage_grid.push_back(g = (g + 2 * pad - kernel) / static_cast<int>(o.vision_strides[s]) + 1);
+  for (int64_t stride : o.vision_strides) {
+    if (stride < 1) return absl::InvalidArgumentError("vision_strides must be >= 1");
   }
+  const std::vector<int> stage_grid = StageGrids(o.image_size, o.vision_strides);
   const int grid = stage_grid[3];
   const int first_stage = std::clamp(o.aux_first_stage, 1, 3);
   fo.region_grid = stage_grid[first_stage];
