@@ -123,6 +123,11 @@ absl::Status Positive(absl::string_view source, absl::string_view field, int64_t
   return Invalid(source, field, absl::StrCat("must be positive, got ", v));
 }
 
+absl::Status NonNegative(absl::string_view source, absl::string_view field, int64_t v) {
+  if (v >= 0) return absl::OkStatus();
+  return Invalid(source, field, absl::StrCat("must be >= 0, got ", v));
+}
+
 absl::Status InVocab(absl::string_view source, absl::string_view field, int64_t id, int64_t vocab) {
   if (id >= 0 && id < vocab) return absl::OkStatus();
   return Invalid(source, field, absl::StrCat("= ", id, " is outside the vocabulary [0, ", vocab, ")"));
@@ -347,7 +352,8 @@ absl::Status ValidateFlorence2Config(const Florence2Config& c, absl::string_view
   const Florence2TextConfig& t = c.text;
   VIPER_RETURN_IF_ERROR(Positive(source, "text_config.vocab_size", t.vocab_size));
   VIPER_RETURN_IF_ERROR(Positive(source, "text_config.d_model", t.d_model));
-  VIPER_RETURN_IF_ERROR(Positive(source, "text_config.encoder_layers", t.encoder_layers));
+  // No encoder layers is valid BART (the decoder then attends to the embedded inputs).
+  VIPER_RETURN_IF_ERROR(NonNegative(source, "text_config.encoder_layers", t.encoder_layers));
   VIPER_RETURN_IF_ERROR(Positive(source, "text_config.decoder_layers", t.decoder_layers));
   VIPER_RETURN_IF_ERROR(Positive(source, "text_config.encoder_attention_heads", t.encoder_attention_heads));
   VIPER_RETURN_IF_ERROR(Positive(source, "text_config.decoder_attention_heads", t.decoder_attention_heads));

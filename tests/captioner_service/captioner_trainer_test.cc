@@ -127,6 +127,36 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   std::filesystem::remove_all(dir);
 }
 
+// The default has no text-encoder layers: the folder must load and caption with the encoder's
+// embeddings and final norm alone (and its weights must hold no encoder layer).
+TEST(CaptionerTrainerTest, NoEncoderLayersTrainsLoadsAndCaptions) {
+  CaptionerTrainOptions o = FewStepOptions("viper_trainer_no_encoder_test", 2, 4);
+  const std::string dir = o.out_dir;
+  o.text_encoder_layers = 0;
+  ASSERT_TRUE(TrainTinyCaptioner(o).ok());
+  auto model = models::Florence2ModelImpl::FromFolder(dir);
+  ASSERT_TRUE(model.ok()) << model.status();
+  EXPECT_EQ((*model)->config().text.encoder_layers, 0);
+  int encoder_tensors = 0;
+  for (const auto& [name, tensor] : (*model)->NamedTensors()) {
+    EXPECT_EQ(name.find("encoder.layers."), std::string::npos) << name;
+    encoder_tensors += name.find("encoder.layernorm_embedding.") != std::string::npos;
+  }
+  EXPECT_EQ(encoder_tensors, 2);  // its final norm's weight and bias are still there
+  auto cap = FlorenceCaptioner::Load(dir);
+  ASSERT_TRUE(cap.ok()) << cap.status();
+  Image frame;
+  frame.width = frame.height = 64;
+  frame.rgb.assign(64 * 64 * 3, static_cast<char>(90));
+  CaptionSettings settings;
+  settings.max_new_tokens = 6;
+  auto captions = (*cap)->Caption({&frame, &frame}, settings);
+  ASSERT_TRUE(captions.ok()) << captions.status();
+  ASSERT_EQ(captions->size(), 2u);
+  EXPECT_EQ((*captions)[0], (*captions)[1]);
+  std::filesystem::remove_all(dir);
+}
+
 // The shards' losses are normalised by the whole batch and their gradients summed, so two or
 // three worker threads take the same steps as one (up to float summation order), and a run with
 // the same seed repeats exactly (the presence heads are seeded too).

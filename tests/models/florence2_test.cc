@@ -203,6 +203,22 @@ TEST(Florence2ConfigTest, ErrorsNameFileAndField) {
     EXPECT_THAT(c.status().message(), HasSubstr("text_config.eos_token_id"));
   }
   {
+    auto c = parse("", R"("d_model": 1024, "encoder_layers": -1)");
+    ASSERT_FALSE(c.ok());
+    EXPECT_THAT(c.status().message(), HasSubstr("text_config.encoder_layers"));
+  }
+  {
+    auto c = parse("", R"("d_model": 1024, "decoder_layers": 0)");
+    ASSERT_FALSE(c.ok());
+    EXPECT_THAT(c.status().message(), HasSubstr("text_config.decoder_layers"));
+  }
+  {
+    // BART without encoder layers is valid: the decoder attends to the embedded inputs.
+    auto c = parse("", R"("d_model": 1024, "encoder_layers": 0)");
+    ASSERT_TRUE(c.ok()) << c.status();
+    EXPECT_EQ(c->text.encoder_layers, 0);
+  }
+  {
     auto c = parse(R"("activation_function": "relu")", ok_text);
     ASSERT_FALSE(c.ok());
     EXPECT_EQ(c.status().code(), absl::StatusCode::kUnimplemented);
