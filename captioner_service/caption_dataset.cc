@@ -22,16 +22,19 @@ namespace {
 // Appends the frame unless `known` (frames of earlier chunks, read-only here) or `game_seen` (this
 // game's) has it; duplicates between the games of one chunk are dropped when they are merged.
 // Most rendered frames are repeats, so they are skipped before the resize and the region counts.
-void AddFrame(const env::Frame& frame, int grid, int stored_size, const absl::flat_hash_set<std::string>& known,
+void AddFrame(const env::Frame& frame, const FrameCollectionOptions& o, const absl::flat_hash_set<std::string>& known,
               absl::flat_hash_set<std::string>* game_seen, std::vector<CaptionExample>* out) {
   const size_t bytes = frame.rgb.total() * frame.rgb.elemSize();
   CaptionExample ex;
   ex.hash = Sha256Hex(frame.rgb.data, bytes);
   if (known.contains(ex.hash) || !game_seen->insert(ex.hash).second) return;
-  if (stored_size > 0 && (frame.rgb.cols != stored_size || frame.rgb.rows != stored_size)) {
+  const bool resize = o.stored_width > 0 && o.stored_height > 0 &&
+                      (frame.rgb.cols != o.stored_width || frame.rgb.rows != o.stored_height);
+  if (resize) {
     const std::vector<uint8_t> small =
-        ResizeBicubicPil(frame.rgb.data, frame.rgb.cols, frame.rgb.rows, 3, stored_size, stored_size);
-    ex.image.width = ex.image.height = stored_size;
+        ResizeBicubicPil(frame.rgb.data, frame.rgb.cols, frame.rgb.rows, 3, o.stored_width, o.stored_height);
+    ex.image.width = o.stored_width;
+    ex.image.height = o.stored_height;
     ex.image.rgb.assign(small.begin(), small.end());
   } else {
     ex.image.width = frame.rgb.cols;
@@ -42,26 +45,27 @@ void AddFrame(const env::Frame& frame, int grid, int stored_size, const absl::fl
   for (const auto& e : frame.entities) {
     if (e.kind == env::EntityKind::kObject || e.kind == env::EntityKind::kHeldObject) ex.visible_objects.insert(e.type);
   }
-  if (grid > 0 && !frame.labels.empty()) {
+  const int grid_rows = o.region_rows, grid_cols = o.region_cols;
+  if (grid_rows > 0 && grid_cols > 0 && !frame.labels.empty()) {
     // Pixel label -> region of its entity's type (instances of one type share a region).
     std::vector<int> region_of(256, -1);
     std::map<std::pair<std::string, bool>, int> by_type;
     for (const auto& e : frame.entities) {
       const bool rec = e.kind == env::EntityKind::kReceptacle;
       auto [it, added] = by_type.emplace(std::make_pair(e.type, rec), static_cast<int>(ex.regions.size()));
-      if (added) ex.regions.push_back({e.type, rec, std::vector<int32_t>(grid * grid, 0)});
+      if (added) ex.regions.push_back({e.type, rec, std::vector<int32_t>(grid_rows * grid_cols, 0)});
       region_of[e.label] = it->second;
     }
     const int rows = frame.labels.rows, cols = frame.labels.cols;
     std::vector<int> cell_x(cols);
-    for (int x = 0; x < cols; ++x) cell_x[x] = x * grid / cols;
+    for (int x = 0; x < cols; ++x) cell_x[x] = x * grid_cols / cols;
     for (int y = 0; y < rows; ++y) {
       const uint8_t* row = frame.labels.ptr<uint8_t>(y);
-      const int gy = y * grid / rows;
+      const int gy = y * grid_rows / rows;
       for (int x = 0; x < cols; ++x) {
         if (row[x] == 0) continue;
         const int r = region_of[row[x]];
-        if (r >= 0) ex.regions[r].cell_pixels[gy * grid + cell_x[x]]++;
+        if (r >= 0) ex.regions[r].cell_pixels[gy * grid_cols + cell_x[x]]++;
       }
     }
   }
@@ -116,7 +120,7 @@ absl::StatusOr<std::vector<CaptionExample>> CollectFrames(const FrameCollectionO
         std::vector<CaptionExample>& frames = per_game[k];
         absl::flat_hash_set<std::string> game_seen;
         auto summary = env::RunExpertEpisode(household, *game, &renderer, [&](const env::RolloutStep& s) {
-          AddFrame(*s.frame, options.region_grid, options.stored_size, seen, &game_seen, &frames);
+          AddFrame(*s.frame, options, seen, &game_seen, &frames);
         });
         if (!summary.ok()) {
           status[k] = summary.status();
@@ -127,7 +131,7 @@ absl::StatusOr<std::vector<CaptionExample>> CollectFrames(const FrameCollectionO
         for (int r = 0; r < options.random_steps_per_game && !household.done(); ++r) {
           const auto& cmds = household.AdmissibleCommands();
           household.Step(cmds[rng.Uniform(cmds.size())]);
-          AddFrame(renderer.Render(household), options.region_grid, options.stored_size, seen, &game_seen,
+          AddFrame(renderer.Render(household), options, seen, &game_seen,
                    &frames);
         }
       }

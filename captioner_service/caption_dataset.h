@@ -12,7 +12,7 @@
 
 namespace viper::captioner {
 
-// Where one entity type is visible: its visible pixels in each cell of a grid × grid split of
+// Where one entity type is visible: its visible pixels in each cell of a rows × cols split of
 // the frame (row-major). For dense training targets.
 struct TypeRegion {
   std::string type;       // natural type ("apple", "counter top")
@@ -25,7 +25,7 @@ struct CaptionExample {
   std::string hash;                       // SHA-256 of the RGB bytes (frames are distinct by it)
   std::string description;                // the renderer's ground truth
   std::set<std::string> visible_objects;  // natural object types visible in the frame
-  std::vector<TypeRegion> regions;        // only when FrameCollectionOptions::region_grid > 0
+  std::vector<TypeRegion> regions;        // only when FrameCollectionOptions::region_rows/cols > 0
 };
 
 struct FrameCollectionOptions {
@@ -35,17 +35,20 @@ struct FrameCollectionOptions {
   // object placements on the same floor plans (more training data than the split has).
   int max_games = 400;
   int image_size = 300;  // render size
-  // > 0: images are kept resized to this size (Pillow bicubic, as the image processor resizes), to
-  // hold many frames in little memory; regions are still counted at the render size.
-  int stored_size = 0;
+  // > 0 (both): images are kept resized to stored_width x stored_height (Pillow bicubic, as the
+  // image processor resizes), to hold many frames in little memory; regions are still counted at
+  // the render size.
+  int stored_width = 0;
+  int stored_height = 0;
   // Besides the expert's frames, this many random-agent steps per game (views the expert
   // never shows: open drawers, far receptacles).
   int random_steps_per_game = 6;
   size_t max_frames = 20000;
   // Games rendered in parallel (0: one thread per core); the frames do not depend on it.
   int threads = 0;
-  // > 0: fill CaptionExample::regions on a region_grid × region_grid split of each frame.
-  int region_grid = 0;
+  // > 0 (both): fill CaptionExample::regions on a region_rows × region_cols split of each frame.
+  int region_rows = 0;
+  int region_cols = 0;
 };
 
 // Distinct frames (by image bytes) from expert (and random) episodes, in game order.

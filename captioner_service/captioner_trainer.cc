@@ -31,11 +31,12 @@ int N_frames(const absl::StatusOr<std::vector<CaptionExample>>& f) { return stat
 
 constexpr int64_t kTextWidth = 128;  // d_model of the tiny BART and the projector's output
 
-// Each DaViT stage's feature grid side, as the patch-embedding convs (kernel 7 pad 3, then kernel 3
-// pad 1) produce it from an image_size square (strides below 1 count as 1; validation refuses them).
-std::vector<int> StageGrids(int image_size, const std::vector<int64_t>& strides) {
+// Each DaViT stage's feature grid along one image side, as the patch-embedding convs (kernel 7 pad
+// 3, then kernel 3 pad 1) produce it from `side` pixels (strides below 1 count as 1; validation
+// refuses them).
+std::vector<int> StageGrids(int side, const std::vector<int64_t>& strides) {
   std::vector<int> grids;
-  int g = image_size;
+  int g = side;
   for (size_t s = 0; s < strides.size(); ++s) {
     const int kernel = s == 0 ? 7 : 3, pad = s == 0 ? 3 : 1;
     grids.push_back(g = (g + 2 * pad - kernel) / static_cast<int>(std::max<int64_t>(1, strides[s])) + 1);
@@ -61,9 +62,10 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerT
   c.vision.projection_dim = kTextWidth;
   // Positions for the encoder's input (the image tokens and the prompt, ~10 words) and the
   // decoder's targets (~40 words at most): at least 128, more for finer image-token grids.
-  const std::vector<int> grids = StageGrids(o.image_size, o.vision_strides);
-  const int64_t grid = grids.empty() ? o.image_size : grids.back();
-  c.text.max_position_embeddings = std::max<int64_t>(128, (1 + grid * grid + 32 + 63) / 64 * 64);
+  const std::vector<int> rows = StageGrids(o.image_height, o.vision_strides);
+  const std::vector<int> cols = StageGrids(o.image_width, o.vision_strides);
+  const int64_t tokens = rows.empty() ? 1 : 1 + static_cast<int64_t>(rows.back()) * cols.back();
+  c.text.max_position_embeddings = std::max<int64_t>(128, (tokens + 32 + 63) / 64 * 64);
   // WordLevel specials: <pad> 0, <s> 1, </s> 2, <unk> 3.
   c.text.pad_token_id = 0;
   c.text.bos_token_id = 1;
@@ -72,7 +74,8 @@ models::Florence2Config TinyCaptionerConfig(int64_t vocab_size, const CaptionerT
   c.text.forced_bos_token_id = 1;
   c.text.forced_eos_token_id = 2;
   c.image_token_id = vocab_size;  // never embedded: image features are scattered, not looked up
-  c.image_height = c.image_width = o.image_size;
+  c.image_height = o.image_height;
+  c.image_width = o.image_width;
   return c;
 }
 
@@ -125,6 +128,10 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     return absl::InvalidArgumentError(absl::StrCat("ema_decay must be in [0, 1), got ", o.ema_decay));
   }
   if (o.threads < 1) return absl::InvalidArgumentError(absl::StrCat("threads must be >= 1, got ", o.threads));
+  if (o.image_width < 32 || o.image_height < 32 || o.image_width > 4096 || o.image_height > 4096) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("image size must be 32 to 4096 a side, got ", o.image_width, "x", o.image_height));
+  }
   // The architecture flags, checked by the config's own validation before minutes of frame
   // collection (the vocabulary size is not known yet; any positive one checks the rest).
   if (absl::Status valid = models::ValidateFlorence2Config(TinyCaptionerConfig(/*vocab_size=*/4, o), "captioner train");
@@ -142,17 +149,28 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   fo.threads = o.threads;
   // Frames are kept at the model's input size (what the image processor would resize them to), so
   // that many fit in memory; the number of games bounds them.
-  fo.stored_size = o.image_size;
+  fo.stored_width = o.image_width;
+  fo.stored_height = o.image_height;
   fo.max_frames = std::numeric_limits<size_t>::max();
   // Each stage's feature grid; regions are counted on the finest grid that is supervised.
   if (o.vision_strides.size() != 4) return absl::InvalidArgumentError("vision_strides: four strides expected");
   for (int64_t stride : o.vision_strides) {
     if (stride < 1) return absl::InvalidArgumentError("vision_strides must be >= 1");
   }
-  const std::vector<int> stage_grid = StageGrids(o.image_size, o.vision_strides);
-  const int grid = stage_grid[3];
+  const std::vector<int> stage_rows = StageGrids(o.image_height, o.vision_strides);
+  const std::vector<int> stage_cols = StageGrids(o.image_width, o.vision_strides);
   const int first_stage = std::clamp(o.aux_first_stage, 1, 3);
-  fo.region_grid = stage_grid[first_stage];
+  fo.region_rows = stage_rows[first_stage];
+  fo.region_cols = stage_cols[first_stage];
+  for (int st = first_stage + 1; st < 4; ++st) {
+    if (fo.region_rows % stage_rows[st] != 0 || fo.region_cols % stage_cols[st] != 0) {
+      return absl::InvalidArgumentError(absl::StrFormat(
+          "image size %dx%d: DaViT stage %d's %dx%d grid does not divide stage %d's %dx%d, so the presence "
+          "targets cannot be pooled; choose sides that the strides divide, or a later aux_first_stage",
+          o.image_width, o.image_height, st, stage_cols[st], stage_rows[st], first_stage, fo.region_cols,
+          fo.region_rows));
+    }
+  }
   auto frames = CollectFrames(fo);
   if (!frames.ok()) return frames.status();
   say(absl::StrFormat("captioner: %d distinct training frames from %d train games (%.0f s)", frames->size(),
@@ -173,7 +191,8 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   if (!tokenizer.ok()) return tokenizer.status();
 
   ImageProcessorConfig proc;
-  proc.size = o.image_size;
+  proc.height = o.image_height;
+  proc.width = o.image_width;
   models::Florence2Config config = TinyCaptionerConfig((*tokenizer)->vocab_size(), o);
   auto model = models::Florence2ModelImpl::Random(config, o.seed);
   model->SetTrainable(true);
@@ -188,14 +207,14 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   // at 96 px (~18 s at 144), and the process peaked at 3.76 GB against 1.23 GB now.
   for (size_t i = 0; i < frames->size(); ++i) {
     const Image& img = (*frames)[i].image;
-    if (img.width != proc.size || img.height != proc.size ||
-        img.rgb.size() != static_cast<size_t>(proc.size) * proc.size * 3) {
+    if (img.width != proc.width || img.height != proc.height ||
+        img.rgb.size() != static_cast<size_t>(proc.width) * proc.height * 3) {
       return absl::InternalError(absl::StrCat("frame ", i, " is ", img.width, "x", img.height, ", not the input size ",
-                                              proc.size));
+                                              proc.width, "x", proc.height));
     }
   }
-  say(absl::StrFormat("captioner: %d frames kept as RGB8 at %dx%d (%.0f MB)", N_frames(frames), o.image_size,
-                      o.image_size, frames->size() * 3.0 * proc.size * proc.size / 1e6));
+  say(absl::StrFormat("captioner: %d frames kept as RGB8 at %dx%d (%.0f MB)", N_frames(frames), proc.width,
+                      proc.height, frames->size() * 3.0 * proc.width * proc.height / 1e6));
   // Targets as [bos] words [eos], decoder input shifted right.
   const auto& tc = config.text;
   std::vector<std::vector<int64_t>> targets;
@@ -234,23 +253,26 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   int64_t k = 0;
   for (auto& [name, i] : type_index) i = k++;
   k = std::max<int64_t>(1, k);
-  const int fine = fo.region_grid;
+  const int fine_rows = fo.region_rows, fine_cols = fo.region_cols;
   // uint8 to keep the finer grids small; converted per batch.
-  auto cell_targets = [&](int g) {
-    auto t = torch::zeros({N, static_cast<int64_t>(g) * g, k}, torch::kUInt8);
+  auto cell_targets = [&](int gr, int gc) {
+    const int cells = gr * gc;
+    auto t = torch::zeros({N, cells, k}, torch::kUInt8);
     auto acc = t.accessor<uint8_t, 3>();
-    const int f = fine / g;  // fine cells per cell side (grids halve exactly)
-    const double cell_area = std::pow(fo.image_size / static_cast<double>(g), 2);
-    std::vector<int32_t> counts(g * g);
+    // Fine cells per cell, down and across: a stage's grid is the finer one's over the strides
+    // between them, which divide it exactly (checked below), as they do for every default.
+    const int fr = fine_rows / gr, fc = fine_cols / gc;
+    const double cell_area = (fo.image_size / static_cast<double>(gr)) * (fo.image_size / static_cast<double>(gc));
+    std::vector<int32_t> counts(cells);
     for (int64_t i = 0; i < N; ++i) {
       for (const auto& r : (*frames)[i].regions) {
         std::fill(counts.begin(), counts.end(), 0);
-        for (int y = 0; y < fine; ++y) {
-          for (int x = 0; x < fine; ++x) counts[(y / f) * g + x / f] += r.cell_pixels[y * fine + x];
+        for (int y = 0; y < fine_rows; ++y) {
+          for (int x = 0; x < fine_cols; ++x) counts[(y / fr) * gc + x / fc] += r.cell_pixels[y * fine_cols + x];
         }
         const int32_t most = *std::max_element(counts.begin(), counts.end());
         // A cell holds the type when it covers 1% of the cell, or is where most of a tiny one is.
-        for (int c = 0; c < g * g; ++c) {
+        for (int c = 0; c < cells; ++c) {
           if (counts[c] > 0 && (counts[c] >= 0.01 * cell_area || counts[c] == most)) acc[i][c][type_index.at(r.type)] = 1;
         }
       }
@@ -264,12 +286,12 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
       if (*std::max_element(r.cell_pixels.begin(), r.cell_pixels.end()) > 0) global[i][0][type_index.at(r.type)] = 1;
     }
   }
-  auto presence = torch::cat({global, cell_targets(grid)}, 1);
+  auto presence = torch::cat({global, cell_targets(stage_rows[3], stage_cols[3])}, 1);
   torch::manual_seed(o.seed);  // the presence heads' initialisation, so a run repeats
   std::vector<torch::Tensor> stage_presence;  // stages first_stage..2
   std::vector<torch::nn::Linear> stage_heads;
   for (int st = first_stage; st < 3; ++st) {
-    stage_presence.push_back(cell_targets(stage_grid[st]));
+    stage_presence.push_back(cell_targets(stage_rows[st], stage_cols[st]));
     stage_heads.emplace_back(torch::nn::LinearOptions(config.vision.embed_dim[st], k));
   }
   {
@@ -279,7 +301,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     auto f = presence.to(torch::kFloat32).mean(0).clamp(1e-6, 1 - 1e-6);  // per token and type
     const double prior_bce = -(f * f.log() + (1 - f) * (1 - f).log()).sum(1).mean().item<double>();
     say(absl::StrFormat("captioner: %d entity types on a %dx%d grid, targets %.1f tokens on average (max %d), "
-                        "image-blind presence loss %.3f", k, grid, grid, len_sum / N, max_len, prior_bce));
+                        "image-blind presence loss %.3f", k, stage_cols[3], stage_rows[3], len_sum / N, max_len, prior_bce));
   }
   torch::nn::Linear aux_head(torch::nn::LinearOptions(config.text.d_model, presence.size(2)));
   auto prompt = std::vector<int64_t>();
@@ -338,7 +360,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     std::vector<torch::Tensor> grads;
   };
   std::vector<torch::Tensor> shard_pixels;  // [batch_size, 3, size, size] per shard
-  for (int sh = 0; sh < shards; ++sh) shard_pixels.push_back(torch::empty({o.batch_size, 3, proc.size, proc.size}));
+  for (int sh = 0; sh < shards; ++sh) shard_pixels.push_back(torch::empty({o.batch_size, 3, proc.height, proc.width}));
   auto run_shard = [&](int shard, const std::vector<int64_t>& idx, double batch_tokens) {
     const bool timed = shard == 0;
     ShardResult r;
@@ -527,7 +549,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
   if (absl::Status s = model->SaveFolder(o.out_dir); !s.ok()) return s;
   if (absl::Status s = WriteImageProcessorConfig(proc, o.out_dir); !s.ok()) return s;
   nlohmann::json info = {{"trained_by", "viper captioner train"}, {"frames", N}, {"steps", step},
-                         {"final_loss_ema", ema}, {"seconds", elapsed()}, {"image_size", o.image_size},
+                         {"final_loss_ema", ema}, {"seconds", elapsed()}, {"image_width", o.image_width}, {"image_height", o.image_height},
                          {"batch_size", o.batch_size}, {"learning_rate", o.learning_rate},
                          {"aux_weight", o.aux_weight}, {"aux_first_stage", o.aux_first_stage}, {"vision_lr_scale", o.vision_lr_scale}, {"final_aux_loss_ema", aux_ema},
                          {"vision_dims", o.vision_dims}, {"vision_depths", o.vision_depths},

@@ -18,7 +18,8 @@ struct CaptionerTrainOptions {
   // step and did as well per step, so it gets twice the steps in the budget. 144 px with a stem
   // stride of 6 (the same token grids, about the same cost a step) gave 0.896 / 0.886 in 9.25
   // minutes (5,390 steps) against 0.928 / 0.903.
-  int image_size = 96;
+  int image_width = 96;
+  int image_height = 96;
   // Wall-clock budget of the optimisation loop; with collecting the frames (~20 s) and saving, a
   // run of the defaults takes under 10 minutes.
   double minutes = 9.25;

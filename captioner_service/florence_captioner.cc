@@ -113,16 +113,16 @@ absl::StatusOr<std::vector<int32_t>> FlorenceCaptioner::PromptIds(absl::string_v
 }
 
 Image FlorenceCaptioner::PrepareForBatch(Image image) const {
-  const int s = processor_.size;
-  if ((image.width == s && image.height == s) || image.width <= 0 || image.height <= 0 ||
+  const int w = processor_.width, h = processor_.height;
+  if ((image.width == w && image.height == h) || image.width <= 0 || image.height <= 0 ||
       image.rgb.size() != static_cast<size_t>(image.width) * image.height * 3) {
     return image;  // already the input size, or malformed: Caption reports it
   }
   const std::vector<uint8_t> resized = ResizeBicubicPil(
-      reinterpret_cast<const uint8_t*>(image.rgb.data()), image.width, image.height, 3, s, s);
+      reinterpret_cast<const uint8_t*>(image.rgb.data()), image.width, image.height, 3, w, h);
   Image out;
-  out.width = s;
-  out.height = s;
+  out.width = w;
+  out.height = h;
   out.rgb.assign(reinterpret_cast<const char*>(resized.data()), resized.size());
   return out;
 }

@@ -25,18 +25,23 @@ absl::StatusOr<ImageProcessorConfig> LoadImageProcessorConfig(const std::string&
     if (!j.contains(key)) return absl::OkStatus();
     const json& s = j[key];
     if (s.is_number_integer()) {
-      config.size = s.get<int>();
-    } else if (s.is_object() && s.contains("height") && s.contains("width")) {
-      if (s["height"] != s["width"]) return absl::UnimplementedError(absl::StrCat(path, ": ", key, " must be square"));
-      config.size = s["height"].get<int>();
+      config.height = config.width = s.get<int>();
+    } else if (s.is_object() && s.contains("height") && s.contains("width") && s["height"].is_number_integer() &&
+               s["width"].is_number_integer()) {
+      config.height = s["height"].get<int>();
+      config.width = s["width"].get<int>();
     } else {
-      return absl::InvalidArgumentError(absl::StrCat(path, ": field '", key, "' must be an integer or {height, width}"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(path, ": field '", key, "' must be an integer or {height, width} integers"));
     }
     return absl::OkStatus();
   };
   if (absl::Status s = read_size("size"); !s.ok()) return s;
   if (absl::Status s = read_size("crop_size"); !s.ok()) return s;
-  if (config.size < 8 || config.size > 4096) return absl::InvalidArgumentError(absl::StrCat(path, ": size ", config.size, " out of range"));
+  if (config.height < 8 || config.height > 4096 || config.width < 8 || config.width > 4096) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": size ", config.width, "x", config.height,
+                                                   " out of range (8 to 4096 a side)"));
+  }
   for (const auto& [key, target] : {std::pair<const char*, std::array<float, 3>*>{"image_mean", &config.mean},
                                     {"image_std", &config.std}}) {
     if (!j.contains(key)) continue;
@@ -57,8 +62,8 @@ absl::Status WriteImageProcessorConfig(const ImageProcessorConfig& config, const
             {"rescale_factor", 1.0 / 255},
             {"do_normalize", true},
             {"resample", 3},  // PIL bicubic
-            {"size", {{"height", config.size}, {"width", config.size}}},
-            {"crop_size", {{"height", config.size}, {"width", config.size}}},
+            {"size", {{"height", config.height}, {"width", config.width}}},
+            {"crop_size", {{"height", config.height}, {"width", config.width}}},
             {"image_mean", config.mean},
             {"image_std", config.std}};
   std::ofstream out(folder + "/preprocessor_config.json");
@@ -69,19 +74,19 @@ absl::Status WriteImageProcessorConfig(const ImageProcessorConfig& config, const
 
 absl::StatusOr<torch::Tensor> PreprocessImages(const std::vector<const Image*>& images,
                                                const ImageProcessorConfig& config) {
-  auto out = torch::empty({static_cast<int64_t>(images.size()), 3, config.size, config.size}, torch::kFloat32);
+  auto out = torch::empty({static_cast<int64_t>(images.size()), 3, config.height, config.width}, torch::kFloat32);
   if (absl::Status st = PreprocessImagesInto(images, config, out); !st.ok()) return st;
   return out;
 }
 
 absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const ImageProcessorConfig& config,
                                   torch::Tensor out) {
-  const int s = config.size;
-  if (out.dim() != 4 || out.size(0) != static_cast<int64_t>(images.size()) || out.size(1) != 3 || out.size(2) != s ||
-      out.size(3) != s || out.scalar_type() != torch::kFloat32) {
+  const int h = config.height, w = config.width;
+  if (out.dim() != 4 || out.size(0) != static_cast<int64_t>(images.size()) || out.size(1) != 3 || out.size(2) != h ||
+      out.size(3) != w || out.scalar_type() != torch::kFloat32) {
     return absl::InvalidArgumentError(absl::StrCat("PreprocessImagesInto: output ", out.toString(), " ",
-                                                   c10::str(out.sizes()), " for ", images.size(), " images of ", s,
-                                                   "x", s));
+                                                   c10::str(out.sizes()), " for ", images.size(), " images of ", w,
+                                                   "x", h, " (width x height)"));
   }
   // In float32 and in HF's order: x / 255, then (x - mean) / std; a table of the 256 values per
   // channel, computed that way, is the same result at a lookup per pixel.
@@ -92,7 +97,7 @@ absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const
   }
   torch::Tensor dst = out.is_contiguous() ? out : torch::empty_like(out, torch::MemoryFormat::Contiguous);
   float* base = dst.data_ptr<float>();
-  const size_t plane = static_cast<size_t>(s) * s;
+  const size_t plane = static_cast<size_t>(h) * w;
   for (size_t i = 0; i < images.size(); ++i) {
     const Image& img = *images[i];
     if (img.width <= 0 || img.height <= 0 ||
@@ -102,7 +107,7 @@ absl::Status PreprocessImagesInto(const std::vector<const Image*>& images, const
     }
     const auto* src = reinterpret_cast<const uint8_t*>(img.rgb.data());
     std::vector<uint8_t> resized;
-    if (img.width != s || img.height != s) resized = ResizeBicubicPil(src, img.width, img.height, 3, s, s);
+    if (img.width != w || img.height != h) resized = ResizeBicubicPil(src, img.width, img.height, 3, w, h);
     const uint8_t* hwc = resized.empty() ? src : resized.data();
     // HWC uint8 -> CHW float, normalised.
     float* chw = base + i * 3 * plane;

@@ -47,7 +47,8 @@ int CaptionerTrain(const Args& args) {
   p.AddInt("games", d.max_games, "train-split games to collect frames from");
   p.AddInt("batch", d.batch_size, "batch size");
   p.AddDouble("lr", d.learning_rate, "peak learning rate");
-  p.AddInt("image-size", d.image_size, "model input size");
+  p.AddString("image-size", absl::StrCat(d.image_width, "x", d.image_height),
+              "model input size, WIDTHxHEIGHT (or one number for a square)");
   p.AddInt("seed", static_cast<int64_t>(d.seed), "initialisation seed");
   p.AddDouble("aux-weight", d.aux_weight, "weight of the auxiliary object-presence loss (0 = off)");
   p.AddInt("aux-first-stage", d.aux_first_stage, "also supervise presence on DaViT stages from this one (1-3; 3 = image tokens only)");
@@ -74,7 +75,6 @@ int CaptionerTrain(const Args& args) {
   o.max_games = static_cast<int>(p.GetInt("games"));
   o.batch_size = static_cast<int>(p.GetInt("batch"));
   o.learning_rate = p.GetDouble("lr");
-  o.image_size = static_cast<int>(p.GetInt("image-size"));
   o.seed = static_cast<uint64_t>(p.GetInt("seed"));
   o.aux_weight = p.GetDouble("aux-weight");
   o.vision_lr_scale = p.GetDouble("vision-lr-scale");
@@ -98,6 +98,15 @@ int CaptionerTrain(const Args& args) {
     }
     return out->size() == 4;
   };
+  {
+    const std::vector<std::string> sides = absl::StrSplit(p.GetString("image-size"), 'x');
+    const bool parsed = (sides.size() == 1 || sides.size() == 2) && absl::SimpleAtoi(sides[0], &o.image_width) &&
+                        absl::SimpleAtoi(sides.back(), &o.image_height);
+    if (!parsed || o.image_width < 32 || o.image_height < 32) {
+      return Fail(absl::InvalidArgumentError(absl::StrCat("--image-size: WIDTHxHEIGHT or one side, each >= 32, got '",
+                                                          p.GetString("image-size"), "'")));
+    }
+  }
   if (!int_list("vision-dims", 1, &o.vision_dims) || !int_list("vision-depths", 0, &o.vision_depths) ||
       !int_list("vision-strides", 1, &o.vision_strides) ||
       o.window_size < 1) {
@@ -105,8 +114,8 @@ int CaptionerTrain(const Args& args) {
                                            "--vision-strides: four strides >= 1, --window >= 1"));
   }
   // decay_fraction, the architecture (vision_mlp_ratio, text_heads, ...) and threads are checked by TrainTinyCaptioner first.
-  if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1 || o.image_size < 32) {
-    return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1, --image-size >= 32"));
+  if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1) {
+    return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1"));
   }
   o.progress = [](const std::string& line) { std::cout << line << std::endl; };
   // Large blocks stay in glibc's heap: the optimiser's ~6 MB temporaries would otherwise be mapped

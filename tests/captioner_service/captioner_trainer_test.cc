@@ -25,7 +25,8 @@ TEST(CaptionDatasetTest, RegionsCountEveryLabelledPixelOnce) {
   FrameCollectionOptions fo;
   fo.split = env::Split::kTrain;
   fo.max_games = 2;
-  fo.region_grid = 4;
+  fo.region_rows = 4;
+  fo.region_cols = 6;  // not square, as for a wide model input
   auto frames = CollectFrames(fo);
   ASSERT_TRUE(frames.ok()) << frames.status();
   ASSERT_FALSE(frames->empty());
@@ -33,7 +34,7 @@ TEST(CaptionDatasetTest, RegionsCountEveryLabelledPixelOnce) {
     int64_t total = 0;
     std::set<std::string> drawn;
     for (const auto& r : ex.regions) {
-      ASSERT_EQ(r.cell_pixels.size(), 16u);
+      ASSERT_EQ(r.cell_pixels.size(), 24u);
       int64_t n = 0;
       for (int32_t c : r.cell_pixels) n += c;
       total += n;
@@ -43,7 +44,7 @@ TEST(CaptionDatasetTest, RegionsCountEveryLabelledPixelOnce) {
     // Every object type the description can name was drawn somewhere.
     for (const auto& t : ex.visible_objects) EXPECT_TRUE(drawn.count(t)) << t << " in \"" << ex.description << "\"";
   }
-  fo.region_grid = 0;
+  fo.region_rows = fo.region_cols = 0;
   auto plain = CollectFrames(fo);
   ASSERT_TRUE(plain.ok());
   ASSERT_EQ(plain->size(), frames->size());
@@ -103,7 +104,8 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   EXPECT_EQ(j["steps"], 3);
   auto cap = FlorenceCaptioner::Load(dir);
   ASSERT_TRUE(cap.ok()) << cap.status();
-  EXPECT_EQ((*cap)->processor().size, o.image_size);
+  EXPECT_EQ((*cap)->processor().width, o.image_width);
+  EXPECT_EQ((*cap)->processor().height, o.image_height);
 
   // The service resizes on the request's thread (PrepareForBatch); the caption must not change.
   Image frame;
@@ -111,9 +113,9 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   frame.height = 200;
   for (int i = 0; i < frame.width * frame.height * 3; ++i) frame.rgb.push_back(static_cast<char>((i * 37) % 251));
   const Image prepared = (*cap)->PrepareForBatch(frame);
-  EXPECT_EQ(prepared.width, o.image_size);
-  EXPECT_EQ(prepared.height, o.image_size);
-  EXPECT_EQ(prepared.rgb.size(), static_cast<size_t>(o.image_size * o.image_size * 3));
+  EXPECT_EQ(prepared.width, o.image_width);
+  EXPECT_EQ(prepared.height, o.image_height);
+  EXPECT_EQ(prepared.rgb.size(), static_cast<size_t>(o.image_width * o.image_height * 3));
   auto raw_pixels = PreprocessImages({&frame}, (*cap)->processor());
   auto prepared_pixels = PreprocessImages({&prepared}, (*cap)->processor());
   ASSERT_TRUE(raw_pixels.ok() && prepared_pixels.ok());
@@ -125,6 +127,63 @@ TEST(CaptionerTrainerTest, FewStepsWriteALoadableFolderWithoutTheHeads) {
   ASSERT_TRUE(from_raw.ok() && from_prepared.ok());
   EXPECT_EQ(*from_raw, *from_prepared);
   std::filesystem::remove_all(dir);
+}
+
+// A wide input (more columns of image tokens than rows, for rows of objects): the frames, the
+// presence grids, the saved config and the processor all follow width x height.
+TEST(CaptionerTrainerTest, WideInputTrainsAndCaptionsAtItsOwnSize) {
+  CaptionerTrainOptions o = FewStepOptions("viper_trainer_wide_test", 2, 4);
+  const std::string dir = o.out_dir;
+  o.image_width = 64;   // DaViT grids 16, 8, 4, 4 across
+  o.image_height = 48;  // and 12, 6, 3, 3 down
+  std::vector<std::string> lines;
+  o.progress = [&](const std::string& line) { lines.push_back(line); };
+  ASSERT_TRUE(TrainTinyCaptioner(o).ok());
+  bool grid_line = false;
+  for (const auto& line : lines) grid_line = grid_line || line.find("on a 4x3 grid") != std::string::npos;
+  EXPECT_TRUE(grid_line) << "no progress line names the 4x3 presence grid";
+  auto model = models::Florence2ModelImpl::FromFolder(dir);
+  ASSERT_TRUE(model.ok()) << model.status();
+  EXPECT_EQ((*model)->config().image_width, 64);
+  EXPECT_EQ((*model)->config().image_height, 48);
+  auto cap = FlorenceCaptioner::Load(dir);
+  ASSERT_TRUE(cap.ok()) << cap.status();
+  EXPECT_EQ((*cap)->processor().width, 64);
+  EXPECT_EQ((*cap)->processor().height, 48);
+  Image frame;
+  frame.width = frame.height = 100;
+  frame.rgb.assign(100 * 100 * 3, static_cast<char>(120));
+  const Image prepared = (*cap)->PrepareForBatch(frame);
+  EXPECT_EQ(prepared.width, 64);
+  EXPECT_EQ(prepared.height, 48);
+  auto pixels = PreprocessImages({&frame}, (*cap)->processor());
+  ASSERT_TRUE(pixels.ok()) << pixels.status();
+  EXPECT_EQ(pixels->sizes(), (c10::IntArrayRef{1, 3, 48, 64}));
+  torch::NoGradGuard no_grad;
+  EXPECT_EQ((*model)->EncodeImage(*pixels).size(1), 1 + 4 * 3);
+  CaptionSettings settings;
+  settings.max_new_tokens = 6;
+  auto captions = (*cap)->Caption({&frame}, settings);
+  ASSERT_TRUE(captions.ok()) << captions.status();
+  std::filesystem::remove_all(dir);
+}
+
+// Presence targets are pooled from the finest supervised grid, so each later stage's grid must
+// divide it: 72 px gives 18, 9, 5, 5, and 5 does not divide 9.
+TEST(CaptionerTrainerTest, GridsThatCannotBePooledAreRefusedUpFront) {
+  CaptionerTrainOptions o = FewStepOptions("viper_trainer_bad_grid_test", 1, 4);
+  o.image_width = o.image_height = 72;
+  o.aux_first_stage = 1;
+  const absl::Status s = TrainTinyCaptioner(o);
+  ASSERT_FALSE(s.ok());
+  EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("does not divide"), std::string::npos) << s;
+  EXPECT_NE(s.message().find("72x72"), std::string::npos) << s;
+  o.image_width = o.image_height = 16;
+  const absl::Status small = TrainTinyCaptioner(o);
+  ASSERT_FALSE(small.ok());
+  EXPECT_NE(small.message().find("32 to 4096"), std::string::npos) << small;
+  std::filesystem::remove_all(o.out_dir);
 }
 
 // The default has no text-encoder layers: the folder must load and caption with the encoder's

@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <cstdint>
 #include <numeric>
 #include <vector>
@@ -72,7 +74,7 @@ TEST(ImageProcessorTest, ResizesNormalisesAndPutsChannelsFirst) {
   img.rgb.assign(300 * 200 * 3, 0);
   for (size_t i = 0; i < img.rgb.size(); i += 3) img.rgb[i] = static_cast<char>(255);  // pure red
   ImageProcessorConfig config;
-  config.size = 96;
+  config.height = config.width = 96;
   auto px = PreprocessImages({&img}, config);
   ASSERT_TRUE(px.ok()) << px.status();
   ASSERT_EQ(px->sizes(), (std::vector<int64_t>{1, 3, 96, 96}));
@@ -86,7 +88,7 @@ TEST(ImageProcessorTest, EveryPixelIsNormalisedPerChannelIntoAnyLayoutOfOutput) 
   img.width = img.height = 32;
   for (int i = 0; i < 32 * 32 * 3; ++i) img.rgb.push_back(static_cast<char>((i * 37 + i / 7) % 256));
   ImageProcessorConfig config;
-  config.size = 32;
+  config.height = config.width = 32;
   auto px = PreprocessImages({&img, &img}, config);
   ASSERT_TRUE(px.ok()) << px.status();
   // The formula on the HWC bytes, channels moved first.
@@ -101,13 +103,64 @@ TEST(ImageProcessorTest, EveryPixelIsNormalisedPerChannelIntoAnyLayoutOfOutput) 
   EXPECT_EQ(storage.select(4, 0).abs().sum().item<float>(), 0.0f);
 }
 
+TEST(ImageProcessorTest, ResizesToANonSquareInput) {
+  Image img;
+  img.width = img.height = 60;
+  for (int i = 0; i < 60 * 60 * 3; ++i) img.rgb.push_back(static_cast<char>((i * 13) % 256));
+  ImageProcessorConfig config;
+  config.width = 40;
+  config.height = 24;
+  auto px = PreprocessImages({&img}, config);
+  ASSERT_TRUE(px.ok()) << px.status();
+  ASSERT_EQ(px->sizes(), (std::vector<int64_t>{1, 3, 24, 40}));
+  // The same bytes as the resampler's, normalised.
+  const std::vector<uint8_t> resized =
+      ResizeBicubicPil(reinterpret_cast<const uint8_t*>(img.rgb.data()), 60, 60, 3, 40, 24);
+  const float expected = (resized[(5 * 40 + 33) * 3 + 1] / 255.0f - 0.456f) / 0.224f;
+  EXPECT_FLOAT_EQ((*px)[0][1][5][33].item<float>(), expected);
+  // An output of the other orientation is refused, naming both sizes.
+  auto wrong = torch::empty({1, 3, 40, 24});
+  const absl::Status s = PreprocessImagesInto({&img}, config, wrong);
+  ASSERT_FALSE(s.ok());
+  EXPECT_NE(s.message().find("40x24 (width x height)"), std::string::npos) << s;
+}
+
+TEST(ImageProcessorConfigTest, WritesAndReadsWidthAndHeight) {
+  const std::string dir = (std::filesystem::temp_directory_path() / "viper_processor_config_test").string();
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  ImageProcessorConfig config;
+  config.width = 128;
+  config.height = 80;
+  ASSERT_TRUE(WriteImageProcessorConfig(config, dir).ok());
+  auto read = LoadImageProcessorConfig(dir);
+  ASSERT_TRUE(read.ok()) << read.status();
+  EXPECT_EQ(read->width, 128);
+  EXPECT_EQ(read->height, 80);
+  auto write_json = [&](const std::string& text) { std::ofstream(dir + "/preprocessor_config.json") << text; };
+  write_json(R"({"size": 384})");
+  read = LoadImageProcessorConfig(dir);
+  ASSERT_TRUE(read.ok()) << read.status();
+  EXPECT_EQ(read->width, 384);
+  EXPECT_EQ(read->height, 384);
+  write_json(R"({"size": {"height": 80, "width": "wide"}})");
+  read = LoadImageProcessorConfig(dir);
+  ASSERT_FALSE(read.ok());
+  EXPECT_NE(read.status().message().find("'size'"), std::string::npos) << read.status();
+  write_json(R"({"size": {"height": 80, "width": 5000}})");
+  read = LoadImageProcessorConfig(dir);
+  ASSERT_FALSE(read.ok());
+  EXPECT_NE(read.status().message().find("5000x80"), std::string::npos) << read.status();
+  std::filesystem::remove_all(dir);
+}
+
 TEST(ImageProcessorTest, RejectsAnImageWhoseBytesDoNotMatchItsSize) {
   Image img;
   img.width = 10;
   img.height = 10;
   img.rgb.assign(10, 0);
   ImageProcessorConfig config;
-  config.size = 32;
+  config.height = config.width = 32;
   auto px = PreprocessImages({&img}, config);
   ASSERT_FALSE(px.ok());
   EXPECT_NE(px.status().message().find("not RGB8"), std::string::npos) << px.status();

@@ -193,7 +193,7 @@ TEST_F(PixelAttributionTest, CompletenessGapWithinOnePercentAtFiftyGaussLegendre
   EXPECT_GT(std::abs(a->ig.delta()), 1e-4);
   EXPECT_LE(std::abs(a->ig.completeness_gap), 0.01 * std::abs(a->ig.delta()))
       << "gap " << a->ig.completeness_gap << " delta " << a->ig.delta();
-  EXPECT_EQ(a->heatmap.rows, captioner_->processor().size);
+  EXPECT_EQ(a->heatmap.rows, captioner_->processor().height);
   EXPECT_EQ(a->heatmap.type(), CV_32FC1);
   double lo, hi;
   cv::minMaxLoc(a->heatmap, &lo, &hi);
@@ -216,7 +216,7 @@ TEST_F(PixelAttributionTest, BaselineActionGradientCoversTheImage) {
   d.description = frame_.description;
   auto g = ActionPixelGradient(*captioner_, image_, "<DETAILED_CAPTION>", *policy, d, 1);
   ASSERT_TRUE(g.ok()) << g.status();
-  EXPECT_EQ(g->rows, captioner_->processor().size);
+  EXPECT_EQ(g->rows, captioner_->processor().height);
   EXPECT_GT(cv::sum(*g)[0], 0);
 }
 
