@@ -14,12 +14,16 @@ namespace viper::captioner {
 
 struct CaptionerTrainOptions {
   std::string out_dir;
-  // The tiny model's input size (the real Florence-2 uses 768): 96 takes half the time of 128 per
-  // step and did as well per step, so it gets twice the steps in the budget. 144 px with a stem
-  // stride of 6 (the same token grids, about the same cost a step) gave 0.896 / 0.886 in 9.25
-  // minutes (5,390 steps) against 0.928 / 0.903.
-  int image_width = 96;
-  int image_height = 96;
+  // The tiny model's input, width x height (the real Florence-2 uses 768 x 768). 128 x 128 gives
+  // 8 x 8 image tokens; crowded receptacles (4+ kinds of object in a row), where most of the
+  // misses were, need them. With the other defaults, 3,000 steps reached P/R 0.879 / 0.868 at 128,
+  // 0.821 / 0.818 at 128 x 80 and 0.776 / 0.789 at 96; in 9.25 minutes (window 6) 128 gave
+  // 0.902 / 0.908 (3,757 steps) against 96's 0.914 / 0.899 (7,334), seed 5. Earlier, with a weaker
+  // model, 96 had done as well per step as 128. 144 px with a stem stride of 6 (96's token grids)
+  // gave 0.896 / 0.886 in 9.25 minutes. Non-square sizes work (the processor, grids and config
+  // follow width x height).
+  int image_width = 128;
+  int image_height = 128;
   // Wall-clock budget of the optimisation loop; with collecting the frames (~20 s) and saving, a
   // run of the defaults takes under 10 minutes.
   double minutes = 9.25;
@@ -53,12 +57,16 @@ struct CaptionerTrainOptions {
   std::vector<int64_t> vision_dims = {32, 32, 64, 128};
   std::vector<int64_t> vision_depths = {0, 1, 1, 1};
   // Patch-embedding strides of the four stages; Florence-2's are 4, 2, 2, 2 (768 px -> 24 x 24
-  // image tokens). At 96 px, a stride of 1 in the last stage keeps 6 x 6 tokens instead of 3 x 3.
+  // image tokens). A stride of 1 in the last stage keeps 8 x 8 tokens at 128 px (6 x 6 at 96).
+  // At 96 px:
   // In 9 minutes on two cores (two threads): P/R 0.85 / 0.85, 3,981 steps; 4,2,2,2 with libtorch's
   // own threads had given 0.74 / 0.76 (3,705 steps). Given 27.6 minutes (7,613 steps) 4,2,2,1
   // reached 0.91 / 0.90.
   std::vector<int64_t> vision_strides = {4, 2, 2, 1};
-  int window_size = 6;         // DaViT window attention size
+  // DaViT window attention size: 8 fits the 16 x 16 and 8 x 8 grids of 128 px exactly; 6 padded
+  // them to 18 x 18 and 12 x 12, and its steps took ~25% longer (128 px: 0.902 / 0.908 in 3,757
+  // steps against window 8's 0.925 / 0.926 in 4,836, seed 5).
+  int window_size = 8;
   // DaViT MLP width / stage width. Florence-2's is 4; in 9.25 minutes 4 gave P/R 0.83 / 0.84
   // (4,059 steps, a slow spell of this VM), 2 gave 0.88 / 0.89 (4,760) and 1 0.88 / 0.89 (4,838,
   // also in a slow spell, exact match 0.77 against 0.76): the steps are ~20% and ~25% cheaper.
@@ -66,10 +74,13 @@ struct CaptionerTrainOptions {
   int text_heads = 4;          // attention heads of the BART encoder and decoder (width 128)
   // BART encoder layers (over the image tokens and the prompt) and decoder layers. In 9.25
   // minutes 2 and 2 gave P/R 0.89 / 0.89 (4,900 steps), 1 and 2 0.915 / 0.896 (5,384), 1 and 1
-  // 0.914 / 0.893 (6,361 steps at ~87 ms against ~114); as the default, seeds 1, 2, 3 gave 0.928 /
-  // 0.903, 0.898 / 0.891, 0.903 / 0.901 and (seed 4) 0.894 / 0.885. With 1 and 1, a second stage-3 DaViT block
+  // 0.914 / 0.893 (6,361 steps at ~87 ms against ~114); as the default at 96 px, seeds 1 to 5 gave
+  // 0.928 / 0.903, 0.898 / 0.891, 0.903 / 0.901, 0.894 / 0.885, 0.908 / 0.884. With 1 and 1, a second stage-3 DaViT block
   // (--vision-depths 0,1,1,2) did worse: 0.88 / 0.87 in 4,825 steps (a slow spell).
-  int text_encoder_layers = 1;
+  // No encoder layer (the decoder cross-attends to the projected image tokens and the embedded
+  // prompt): ~15% cheaper steps at 96 px; in 9.25 minutes seed 5 went from 0.908 / 0.884 (5,780
+  // steps) to 0.914 / 0.899 (7,334) and seed 4 from 0.894 / 0.885 (5,676) to 0.902 / 0.883 (6,337).
+  int text_encoder_layers = 0;
   int text_decoder_layers = 1;
   int vision_head_dim = 16;    // DaViT channels per attention head (and per channel group)
   double vision_lr_scale = 1.0;  // learning rate of the vision side (tower, projector, head) / text's

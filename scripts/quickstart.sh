@@ -40,8 +40,8 @@ stage 5/11 "captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
 if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then
   echo "using the captioner trained earlier ($CAPTIONER/training_info.json)"
 else
-  # Nothing else runs during this stage, so both cores: ~6,000-6,300 steps in 9.25 min (valid_unseen
-  # object-mention P/R 0.89-0.93 / 0.88-0.90 over five seeds).
+  # Nothing else runs during this stage, so both cores: ~4,300-4,900 steps of 128 x 128 frames in
+  # 9.25 min (see the README for valid_unseen object-mention P/R over five seeds).
   $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES --games $CAPTION_GAMES --threads 2
 fi
 stage 6/11 "captioner: object-mention precision/recall on valid_unseen frames"
