@@ -260,7 +260,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     auto t = torch::zeros({N, cells, k}, torch::kUInt8);
     auto acc = t.accessor<uint8_t, 3>();
     // Fine cells per cell, down and across: a stage's grid is the finer one's over the strides
-    // between them, which divide it exactly (checked below), as they do for every default.
+    // between them, which divide it exactly (checked before the frames are collected).
     const int fr = fine_rows / gr, fc = fine_cols / gc;
     const double cell_area = (fo.image_size / static_cast<double>(gr)) * (fo.image_size / static_cast<double>(gc));
     std::vector<int32_t> counts(cells);
@@ -359,7 +359,7 @@ absl::Status TrainTinyCaptioner(const CaptionerTrainOptions& o) {
     double caption = 0, aux = 0;
     std::vector<torch::Tensor> grads;
   };
-  std::vector<torch::Tensor> shard_pixels;  // [batch_size, 3, size, size] per shard
+  std::vector<torch::Tensor> shard_pixels;  // [batch_size, 3, height, width] per shard
   for (int sh = 0; sh < shards; ++sh) shard_pixels.push_back(torch::empty({o.batch_size, 3, proc.height, proc.width}));
   auto run_shard = [&](int shard, const std::vector<int64_t>& idx, double batch_tokens) {
     const bool timed = shard == 0;

@@ -187,30 +187,16 @@ TEST(Florence2ConfigTest, ErrorsNameFileAndField) {
     ASSERT_FALSE(c.ok());
     EXPECT_THAT(c.status().message(), HasSubstr("vision_config.projection_dim"));
   }
-  {
-    auto c = parse("", R"("d_model": "big")");
-    ASSERT_FALSE(c.ok());
-    EXPECT_THAT(c.status().message(), HasSubstr("text_config.d_model"));
-  }
-  {
-    auto c = parse("", R"("d_model": 1024, "decoder_attention_heads": 5)");
-    ASSERT_FALSE(c.ok());
-    EXPECT_THAT(c.status().message(), HasSubstr("text_config.decoder_attention_heads"));
-  }
-  {
-    auto c = parse("", R"("d_model": 1024, "eos_token_id": 60000)");
-    ASSERT_FALSE(c.ok());
-    EXPECT_THAT(c.status().message(), HasSubstr("text_config.eos_token_id"));
-  }
-  {
-    auto c = parse("", R"("d_model": 1024, "encoder_layers": -1)");
-    ASSERT_FALSE(c.ok());
-    EXPECT_THAT(c.status().message(), HasSubstr("text_config.encoder_layers"));
-  }
-  {
-    auto c = parse("", R"("d_model": 1024, "decoder_layers": 0)");
-    ASSERT_FALSE(c.ok());
-    EXPECT_THAT(c.status().message(), HasSubstr("text_config.decoder_layers"));
+  // Text-side errors: (text_config fields, the field the message must name).
+  for (const auto& [text, field] : std::vector<std::pair<std::string, std::string>>{
+           {R"("d_model": "big")", "text_config.d_model"},
+           {R"("d_model": 1024, "decoder_attention_heads": 5)", "text_config.decoder_attention_heads"},
+           {R"("d_model": 1024, "eos_token_id": 60000)", "text_config.eos_token_id"},
+           {R"("d_model": 1024, "encoder_layers": -1)", "text_config.encoder_layers"},
+           {R"("d_model": 1024, "decoder_layers": 0)", "text_config.decoder_layers"}}) {
+    auto c = parse("", text);
+    ASSERT_FALSE(c.ok()) << text;
+    EXPECT_THAT(c.status().message(), HasSubstr(field));
   }
   {
     // BART without encoder layers is valid: the decoder attends to the embedded inputs.
