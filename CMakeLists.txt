@@ -13,7 +13,8 @@ if(CCACHE_PROGRAM)
   set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
 endif()
 
-# Dependencies: Debian 12 packages only (scripts/install_deps.sh installs them).
+# Dependencies: Debian 12 packages, and PyTorch's libtorch from the pinned `torch` wheel in .venv
+# (scripts/install_deps.sh installs both; cmake/torch.cmake finds the wheel).
 find_package(absl REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(gRPC REQUIRED)
@@ -29,8 +30,7 @@ set_target_properties(civetweb::civetweb PROPERTIES IMPORTED_LOCATION ${CIVETWEB
 find_package(OpenSSL REQUIRED)
 find_package(Threads REQUIRED)
 find_package(GTest REQUIRED)
-find_package(Torch REQUIRED)
-set(CMAKE_CXX_FLAGS "${CMAKE_CXX_FLAGS} ${TORCH_CXX_FLAGS}")
+include(cmake/torch.cmake)
 
 enable_testing()
 include(GoogleTest)

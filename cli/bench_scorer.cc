@@ -7,6 +7,7 @@
 #include "common/proc_stats.h"
 #include "common/random.h"
 #include "models/action_scorer.h"
+#include "models/device.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::cli {
@@ -33,7 +34,7 @@ int BenchScorer(const Args& args) {
   p.AddInt("repeats", 1, "timed steps per mode (after one warm-up)");
   p.AddInt("threads", 0, "torch intra-op threads (0 = default)");
   p.AddBool("skip-naive", "time only the shared scorer");
-  p.AddString("device", "cpu", "cpu or cuda");
+  p.AddString("device", "cpu", "cpu, cuda or cuda:N");
   p.AddString("dtype", "float32", "float32, bfloat16 or float16");
   p.AddBool("json", "print JSON");
   int code = 0;
@@ -50,25 +51,19 @@ int BenchScorer(const Args& args) {
   } else {
     return Fail(absl::InvalidArgumentError(absl::StrCat("unknown --shape '", shape, "'")));
   }
-  torch::ScalarType dtype;
-  if (p.GetString("dtype") == "float32")
-    dtype = torch::kFloat32;
-  else if (p.GetString("dtype") == "bfloat16")
-    dtype = torch::kBFloat16;
-  else if (p.GetString("dtype") == "float16")
-    dtype = torch::kFloat16;
-  else
+  auto parsed_dtype = models::ParseDtype(p.GetString("dtype"));
+  if (!parsed_dtype.ok())
     return Fail(
-        absl::InvalidArgumentError(absl::StrCat("unknown --dtype '", p.GetString("dtype"), "'")));
-  if (p.GetString("device") != "cpu" && p.GetString("device") != "cuda") {
-    return Fail(absl::InvalidArgumentError("--device must be cpu or cuda"));
-  }
-  if (p.GetString("device") == "cuda" && !torch::cuda::is_available()) {
+        absl::InvalidArgumentError(absl::StrCat("--dtype: ", parsed_dtype.status().message())));
+  const torch::ScalarType dtype = *parsed_dtype;
+  auto parsed_device = models::ParseDevice(p.GetString("device"));
+  if (!parsed_device.ok())
     return Fail(
-        absl::FailedPreconditionError("--device cuda: this libtorch has no CUDA device available"));
+        absl::InvalidArgumentError(absl::StrCat("--device: ", parsed_device.status().message())));
+  if (absl::Status s = models::CheckDeviceAvailable(*parsed_device); !s.ok()) {
+    return Fail(absl::FailedPreconditionError(absl::StrCat("--device: ", s.message())));
   }
-  const torch::Device device =
-      p.GetString("device") == "cuda" ? torch::Device(torch::kCUDA) : torch::Device(torch::kCPU);
+  const torch::Device device = *parsed_device;
   int64_t params = 0;
   for (const auto& [name, s] : models::LlamaTensorShapes(config)) {
     int64_t n = 1;

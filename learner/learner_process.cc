@@ -26,6 +26,7 @@
 #include "learner/metrics_csv.h"
 #include "learner/ppo.h"
 #include "learner/weight_publisher.h"
+#include "models/device.h"
 
 namespace viper::learner {
 
@@ -132,15 +133,23 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
                                               : models::ScoreNormalisation::kTokenMean;
   po.temperature = c.temperature;
   po.seed = c.seed;
+  VIPER_ASSIGN_OR_RETURN(po.device, models::ParseDevice(c.device));
+  VIPER_ASSIGN_OR_RETURN(po.dtype, models::ParseDtype(c.dtype));
+  VIPER_RETURN_IF_ERROR(models::CheckDeviceAvailable(po.device));
+  VIPER_ASSIGN_OR_RETURN(const CollectiveBackend backend,
+                         ParseCollectiveBackend(c.learner_backend));
   VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));
 
   std::unique_ptr<Collective> collective;
-  if (c.ranks > 1) {
+  // One Gloo rank needs no collective; one NCCL rank still reduces through NCCL, so that a
+  // single-GPU run exercises the backend a multi-GPU run uses.
+  if (c.ranks > 1 || backend == CollectiveBackend::kNccl) {
     const int store_port = o.store_port > 0 ? o.store_port : c.learner_port + 1;
     VIPER_ASSIGN_OR_RETURN(
         collective, Collective::Connect(o.store_address.empty() ? c.learner_host : o.store_address,
-                                        store_port, o.rank, c.ranks));
-    say(absl::StrFormat("learner rank %d: joined %d ranks (Gloo)", o.rank, c.ranks));
+                                        store_port, o.rank, c.ranks, /*timeout_s=*/120, backend));
+    say(absl::StrFormat("learner rank %d: joined %d rank(s) (%s on %s)", o.rank, c.ranks,
+                        CollectiveBackendName(backend), collective->device().str()));
   }
   std::function<void(torch::Tensor&)> all_reduce;
   if (collective) all_reduce = [&](torch::Tensor& t) { collective->AllReduceSum(t); };

@@ -12,6 +12,8 @@
 #include "absl/strings/str_cat.h"
 #include "common/file_io.h"
 #include "common/status_macros.h"
+#include "learner/collective.h"
+#include "models/device.h"
 
 namespace viper::learner {
 
@@ -62,6 +64,14 @@ absl::Status RunConfig::Validate() const {
   if (perception != "caption" && perception != "text_oracle" && perception != "ground_truth") {
     return bad("policy.perception must be caption, text_oracle or ground_truth");
   }
+  auto parsed_device = models::ParseDevice(device);
+  if (!parsed_device.ok()) return bad(absl::StrCat("policy.", parsed_device.status().message()));
+  if (auto d = models::ParseDtype(dtype); !d.ok()) return bad(absl::StrCat("policy.", d.status().message()));
+  auto backend = ParseCollectiveBackend(learner_backend);
+  if (!backend.ok()) return bad(absl::StrCat("learner.backend: ", backend.status().message()));
+  if (*backend == CollectiveBackend::kNccl && !parsed_device->is_cuda()) {
+    return bad(absl::StrCat("learner.backend nccl needs policy.device cuda (it is "", device, "")"));
+  }
   if (ranks < 1 || ranks > 64) return bad("learner.ranks must be 1..64");
   if (updates < 0) return bad("learner.updates must be >= 0");
   if (steps_per_update < 1) return bad("learner.steps_per_update must be >= 1");
@@ -111,11 +121,13 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                {"bind", Bind(&c.bind_host)}}},
       {"policy", {{"base", Bind(&c.policy_base)}, {"init", Bind(&c.policy_init)},
                   {"normalisation", Bind(&c.normalisation)}, {"temperature", Bind(&c.temperature)},
-                  {"perception", Bind(&c.perception)}}},
+                  {"perception", Bind(&c.perception)}, {"device", Bind(&c.device)},
+                  {"dtype", Bind(&c.dtype)}}},
       {"captioner", {{"model", Bind(&c.captioner_model)}, {"port", Bind(&c.captioner_port)},
                      {"host", Bind(&c.captioner_host)},
                      {"max_batch", Bind(&c.captioner_max_batch)}, {"max_wait_ms", Bind(&c.captioner_max_wait_ms)}}},
       {"learner", {{"port", Bind(&c.learner_port)}, {"host", Bind(&c.learner_host)}, {"ranks", Bind(&c.ranks)}, {"updates", Bind(&c.updates)},
+                   {"backend", Bind(&c.learner_backend)},
                    {"steps_per_update", Bind(&c.steps_per_update)}, {"max_policy_lag", Bind(&c.max_policy_lag)},
                    {"checkpoint_every", Bind(&c.checkpoint_every)}, {"keep_checkpoints", Bind(&c.keep_checkpoints)},
                    {"metrics_port", Bind(&c.learner_metrics_port)}}},

@@ -30,6 +30,8 @@ struct RunConfig {
   // greedy play itself is uncertain rather than the policy's low-probability slips.
   double temperature = 1.0;
   std::string perception = "caption";        // caption | text_oracle | ground_truth
+  std::string device = "cpu";     // cpu | cuda | cuda:N, for learner ranks and actors alike
+  std::string dtype = "float32";  // float32 | bfloat16 | float16 (the base model's weights)
   // captioner:
   std::string captioner_model = "runs/captioner";
   int captioner_port = 50071;
@@ -41,6 +43,9 @@ struct RunConfig {
   // Where actors reach rank 0's LearnerService and other ranks its c10d store (learner_port + 1).
   std::string learner_host = "127.0.0.1";
   int ranks = 1;
+  // c10d backend of the learner ranks: gloo (CPU tensors, the default) or nccl (needs device
+  // cuda; a one-rank nccl learner still runs its reductions through NCCL).
+  std::string learner_backend = "gloo";
   int updates = 20;
   int steps_per_update = 400;
   int max_policy_lag = 1;

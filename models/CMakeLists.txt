@@ -7,6 +7,7 @@ add_library(viper_models
   action_scorer.cc
   attention.cc
   davit.cc
+  device.cc
   florence2.cc
   florence2_config.cc
   flat_parameters.cc

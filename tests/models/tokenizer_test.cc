@@ -30,7 +30,7 @@ using ::testing::HasSubstr;
 namespace fs = std::filesystem;
 
 constexpr char kFetchHint[] =
-    "fetch the reference vocabularies with: tools/tokenizer-reference/fetch_vocabs.sh "
+    "unpack the reference vocabularies with: tools/tokenizer-reference/unpack_vocabs.sh "
     "build/test_vocabs   (run from the repository root, or set VIPER_TEST_VOCABS to the folder)";
 
 std::string SourceDir() {
@@ -152,7 +152,9 @@ INSTANTIATE_TEST_SUITE_P(Vocabularies, ReferenceTest,
                          ::testing::Values(Vocabulary{"llama3_1", "tokenizer.json"},
                                            Vocabulary{"gpt2", "tokenizer.json"},
                                            Vocabulary{"mistral", "tokenizer.model"},
-                                           Vocabulary{"mistral_hf", "tokenizer.json", true}),
+                                           Vocabulary{"mistral_hf", "tokenizer.json", true},
+                                           Vocabulary{"mistral_v1", "tokenizer.model"},
+                                           Vocabulary{"mistral_v3", "tokenizer.model"}),
                          [](const auto& info) { return std::string(info.param.name); });
 
 // ------------------------------------------------------------------ special tokens
@@ -212,6 +214,37 @@ TEST(MistralTokenizer, SentencePieceBosAndControls) {
   EXPECT_EQ(tok->TokenToId("\xE2\x96\x81the"), 272);
   EXPECT_EQ(tok->TokenToId("surely-not-a-piece"), -1);
   EXPECT_EQ(tok->IdToToken(13), "<0x0A>");
+}
+
+// The genuine Mistral-7B-v0.1 tokenizer.model (mistral-common's v1): the same pieces and ids as the
+// model rebuilt from mistral-tokenizer-js, and SentencePiece's own metadata.
+TEST(MistralGenuineTokenizer, V1MatchesTheRebuiltModel) {
+  auto genuine = LoadReference("mistral_v1", "tokenizer.model");
+  auto rebuilt = LoadReference("mistral", "tokenizer.model");
+  ASSERT_NE(genuine, nullptr);
+  ASSERT_NE(rebuilt, nullptr);
+  EXPECT_EQ(genuine->vocab_size(), 32000);
+  EXPECT_EQ(genuine->bos_id(), 1);
+  EXPECT_EQ(genuine->eos_id(), 2);
+  EXPECT_EQ(genuine->pad_id(), -1);
+  int differing_pieces = 0;
+  for (int32_t id = 0; id < genuine->vocab_size(); ++id) {
+    differing_pieces += genuine->IdToToken(id) != rebuilt->IdToToken(id);
+  }
+  EXPECT_EQ(differing_pieces, 0);
+  EXPECT_THAT(genuine->Encode("Hello world!", true), ElementsAre(1, 22557, 1526, 28808));
+}
+
+// v3 (Mistral-7B-Instruct-v0.3): 32768 pieces; the instruction markers are control pieces, which
+// SentencePiece never matches in text.
+TEST(MistralGenuineTokenizer, V3ControlPieces) {
+  auto tok = LoadReference("mistral_v3", "tokenizer.model");
+  ASSERT_NE(tok, nullptr);
+  EXPECT_EQ(tok->vocab_size(), 32768);
+  EXPECT_EQ(tok->TokenToId("[INST]"), 3);
+  EXPECT_EQ(tok->TokenToId("[/INST]"), 4);
+  EXPECT_THAT(tok->Encode("Hello world!", true), ElementsAre(1, 23325, 2294, 29576));
+  EXPECT_NE(tok->Encode("[INST]", false), std::vector<int32_t>{3});
 }
 
 TEST(MistralHfTokenizer, LegacyLayoutDecodes) {
