@@ -5,6 +5,7 @@ add_executable(viper
   expert_command.cc
   bench_commands.cc
   bench_scorer.cc
+  bench_florence.cc
   env_serve_command.cc
   caption_load_test.cc
   captioner_commands.cc

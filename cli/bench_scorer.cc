@@ -6,6 +6,8 @@
 #include "cli/commands.h"
 #include "common/proc_stats.h"
 #include "common/random.h"
+#include "common/status_macros.h"
+#include "learner/collective.h"
 #include "models/action_scorer.h"
 #include "models/device.h"
 #include "nlohmann/json.hpp"
@@ -13,6 +15,77 @@
 namespace viper::cli {
 
 using nlohmann::json;
+
+namespace {
+
+struct PpoUpdateBench {
+  int steps = 0;  // samples in the update's batch
+  int epochs = 1;
+  int minibatch = 250;  // samples per optimiser step
+  int microbatch = 8;   // samples per forward/backward (gradients accumulate)
+  std::string backend;  // "" = no collective; gloo | nccl: one rank reduces through c10d
+  int store_port = 29555;
+};
+
+// The work of one PPO update (PpoTrainer::Update) on synthetic samples: per epoch and minibatch,
+// trie-mode scoring with autograd of every sample, a policy-gradient + value loss, backward,
+// the gradients flattened and summed through the c10d collective (one rank), clip, Adam.
+// Returns seconds per update and the backend's device.
+absl::StatusOr<json> TimePpoUpdate(const models::ActionScorer& scorer, models::ValueHead head,
+                                   const std::vector<models::ScoringRequest>& prompts,
+                                   const PpoUpdateBench& b, torch::Device device) {
+  std::unique_ptr<learner::Collective> collective;
+  if (!b.backend.empty()) {
+    VIPER_ASSIGN_OR_RETURN(auto backend, learner::ParseCollectiveBackend(b.backend));
+    VIPER_ASSIGN_OR_RETURN(
+        collective, learner::Collective::Connect("127.0.0.1", b.store_port, 0, 1, 60, backend));
+  }
+  std::vector<torch::Tensor> params = scorer.model().TrainableParameters();
+  for (const auto& p : head->parameters()) params.push_back(p);
+  torch::optim::Adam adam(params, torch::optim::AdamOptions(1e-4));
+  auto step_minibatch = [&](int first, int count) -> absl::Status {
+    adam.zero_grad();
+    for (int m = first; m < first + count; m += b.microbatch) {
+      std::vector<models::ScoringRequest> micro;
+      for (int i = m; i < std::min(first + count, m + b.microbatch); ++i) {
+        micro.push_back(prompts[i % prompts.size()]);
+      }
+      VIPER_ASSIGN_OR_RETURN(auto out, scorer.Score(micro));
+      torch::Tensor loss =
+          -out.log_probs.select(1, 0).sum() / count + 0.5 * out.values.pow(2).sum() / count;
+      loss.backward();
+    }
+    std::vector<torch::Tensor> grads;
+    for (const auto& p : params) {
+      grads.push_back(p.grad().defined() ? p.grad().flatten() : torch::zeros_like(p).flatten());
+    }
+    torch::Tensor flat = torch::cat(grads);
+    if (collective) collective->AllReduceSum(flat);
+    torch::nn::utils::clip_grad_norm_(params, 0.5);
+    adam.step();
+    return absl::OkStatus();
+  };
+  VIPER_RETURN_IF_ERROR(step_minibatch(0, std::min(b.minibatch, b.steps)));  // warm-up
+  if (device.is_cuda()) torch::cuda::synchronize();
+  const auto start = std::chrono::steady_clock::now();
+  for (int e = 0; e < b.epochs; ++e) {
+    for (int first = 0; first < b.steps; first += b.minibatch) {
+      VIPER_RETURN_IF_ERROR(step_minibatch(first, std::min(b.minibatch, b.steps - first)));
+    }
+  }
+  if (device.is_cuda()) torch::cuda::synchronize();
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return json{{"steps", b.steps},
+              {"epochs", b.epochs},
+              {"minibatch", b.minibatch},
+              {"microbatch", b.microbatch},
+              {"backend", b.backend.empty() ? "none" : b.backend},
+              {"collective_device", collective ? collective->device().str() : "none"},
+              {"seconds_per_update", s},
+              {"peak_rss_mib", PeakResidentMiB()}};
+}
+
+}  // namespace
 
 int BenchScorer(const Args& args) {
   ArgParser p("bench scorer",
@@ -36,6 +109,15 @@ int BenchScorer(const Args& args) {
   p.AddBool("skip-naive", "time only the shared scorer");
   p.AddString("device", "cpu", "cpu, cuda or cuda:N");
   p.AddString("dtype", "float32", "float32, bfloat16 or float16");
+  p.AddInt("ppo-steps", 0,
+           "also time one PPO update over this many steps (the quickstart's 400; 0 = skip): "
+           "scoring with autograd, backward, gradient all-reduce, Adam, on synthetic samples");
+  p.AddInt("ppo-epochs", 1, "epochs of that update (PPO's default is 4; the time scales with it)");
+  p.AddInt("ppo-minibatch", 250, "samples per optimiser step");
+  p.AddInt("ppo-microbatch", 8, "samples per forward/backward pass (gradients accumulate)");
+  p.AddString("backend", "",
+              "c10d backend the update's gradients go through (gloo | nccl; '' = none)");
+  p.AddInt("store-port", 29555, "TCPStore port of that one-rank collective");
   p.AddBool("json", "print JSON");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
@@ -95,8 +177,9 @@ int BenchScorer(const Args& args) {
   lora.dropout = 0;
   model->EnableLora(lora);
   model->to(device, dtype);
-  models::ActionScorer scorer(model, models::ValueHead(config.hidden_size),
-                              models::ScoreNormalisation::kTokenMean);
+  models::ValueHead value_head(config.hidden_size);
+  value_head->to(device, dtype);
+  models::ActionScorer scorer(model, value_head, models::ScoreNormalisation::kTokenMean);
   scorer.model().eval();
 
   Rng rng(3);
@@ -189,6 +272,23 @@ int BenchScorer(const Args& args) {
         (a->token_logprobs - b->token_logprobs).abs().max().to(torch::kCPU).item<double>();
     out["max_abs_token_logprob_diff_trie"] =
         (t->token_logprobs - b->token_logprobs).abs().max().to(torch::kCPU).item<double>();
+  }
+  if (p.GetInt("ppo-steps") > 0) {
+    PpoUpdateBench b{static_cast<int>(p.GetInt("ppo-steps")),
+                     static_cast<int>(p.GetInt("ppo-epochs")),
+                     static_cast<int>(p.GetInt("ppo-minibatch")),
+                     static_cast<int>(p.GetInt("ppo-microbatch")),
+                     p.GetString("backend"),
+                     static_cast<int>(p.GetInt("store-port"))};
+    if (b.epochs < 1 || b.minibatch < 1 || b.microbatch < 1) {
+      return Fail(absl::InvalidArgumentError(
+          "--ppo-epochs, --ppo-minibatch, --ppo-microbatch must be >= 1"));
+    }
+    torch::AutoGradMode grad(true);
+    model->UnmergeLora();
+    auto ppo = TimePpoUpdate(scorer, value_head, batch, b, device);
+    if (!ppo.ok()) return Fail(ppo.status());
+    out["ppo_update"] = *ppo;
   }
   if (p.GetBool("json")) {
     std::cout << out.dump(1) << "\n";

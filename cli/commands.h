@@ -22,6 +22,7 @@ int EnvContactSheet(const Args& args);
 int Expert(const Args& args);
 int BenchEnv(const Args& args);
 int BenchScorer(const Args& args);
+int BenchFlorence(const Args& args);
 int CaptionLoadTest(const Args& args);
 int CaptionerTrain(const Args& args);
 int CaptionerEval(const Args& args);

@@ -24,6 +24,7 @@ const std::vector<Subcommand>& Subcommands() {
       {{"expert"}, "play the rule-based expert; optionally write demonstrations", Expert},
       {{"bench", "env"}, "environment steps/s and frames/s", BenchEnv},
       {{"bench", "scorer"}, "shared-prefix vs naive action scoring: time per step, ratio, tokens/s, RSS", BenchScorer},
+      {{"bench", "florence"}, "captions/s of a random Florence-2 of a published shape by batch size", BenchFlorence},
       {{"captioner", "train"}, "train the embedded tiny Florence-2 captioner on household frames", CaptionerTrain},
       {{"captioner", "eval"}, "object-mention precision/recall of a captioner on a split", CaptionerEval},
       {{"captioner", "serve"}, "serve a captioner over gRPC (batching, cache, /metrics)", CaptionerServe},

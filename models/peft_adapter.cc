@@ -107,7 +107,11 @@ absl::Status LoadAdapter(LlamaModelImpl* model, const std::string& dir) {
   if (!model->has_lora()) {
     model->EnableLora(config->lora);
   } else if (model->lora_options().r != config->lora.r ||
-             model->lora_options().target_modules != config->lora.target_modules) {
+             // PEFT writes target_modules from a set, in no fixed order.
+             std::set<std::string>(model->lora_options().target_modules.begin(),
+                                   model->lora_options().target_modules.end()) !=
+                 std::set<std::string>(config->lora.target_modules.begin(),
+                                       config->lora.target_modules.end())) {
     return absl::FailedPreconditionError(absl::StrCat(dir, ": adapter r/target_modules differ from the model's LoRA"));
   }
   const std::string path = dir + "/adapter_model.safetensors";

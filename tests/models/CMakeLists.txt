@@ -9,3 +9,6 @@ viper_test(integrated_gradients_test SRCS integrated_gradients_test.cc LIBS vipe
 viper_test(value_head_test SRCS value_head_test.cc LIBS viper_models)
 viper_test(flat_parameters_test SRCS flat_parameters_test.cc LIBS viper_models)
 viper_test(hf_reference_test SRCS hf_reference_test.cc LIBS viper_models viper_tokenizers)
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/hf_reference_florence2_test.cc)
+  viper_test(hf_reference_florence2_test SRCS hf_reference_florence2_test.cc LIBS viper_models viper_tokenizers)
+endif()

@@ -2,6 +2,9 @@
 // transformers / PEFT (tools/hf-reference/make_reference.py, run by scripts/test.sh before ctest),
 // loaded through the real loaders, and compared with what transformers, PEFT and Captum computed
 // on them (CPU, float32). Bars: |Δ logit| and |Δ log-prob| <= 1e-4, IG within 1e-4 relative.
+// scripts/gpu_check.sh runs the same tests on a GPU with VIPER_HF_REFERENCE_DEVICE=cuda and
+// VIPER_HF_REFERENCE_DTYPE=float32|bfloat16 (bfloat16 gets sanity bars; the recorded maxima are
+// the figures).
 #include <torch/torch.h>
 
 #include <cctype>
@@ -19,6 +22,7 @@
 #include "absl/strings/str_join.h"
 #include "gtest/gtest.h"
 #include "models/action_scorer.h"
+#include "models/device.h"
 #include "models/hf_config.h"
 #include "models/integrated_gradients.h"
 #include "models/llama.h"
@@ -33,8 +37,20 @@ namespace {
 using json = nlohmann::json;
 namespace fs = std::filesystem;
 
-constexpr double kLogitBar = 1e-4;
-constexpr double kIgRelativeBar = 1e-4;
+torch::Device TestDevice() {
+  const char* name = std::getenv("VIPER_HF_REFERENCE_DEVICE");
+  auto device = ParseDevice(name != nullptr ? name : "cpu");
+  return device.ok() ? *device : torch::Device(torch::kCPU);
+}
+
+torch::ScalarType TestDtype() {
+  const char* name = std::getenv("VIPER_HF_REFERENCE_DTYPE");
+  auto dtype = ParseDtype(name != nullptr ? name : "float32");
+  return dtype.ok() ? *dtype : torch::kFloat32;
+}
+
+const double kLogitBar = TestDtype() == torch::kFloat32 ? 1e-4 : 0.5;
+const double kIgRelativeBar = TestDtype() == torch::kFloat32 ? 1e-4 : 0.2;
 
 std::string SourceDir() {
   const char* dir = std::getenv("VIPER_SOURCE_DIR");
@@ -80,19 +96,22 @@ torch::Tensor ToTensor(const json& nested) {
 }
 
 torch::Tensor Ids(const json& ids) {
-  return torch::tensor(ids.get<std::vector<int64_t>>(), torch::kInt64).unsqueeze(0);
+  return torch::tensor(ids.get<std::vector<int64_t>>(), torch::kInt64).unsqueeze(0).to(TestDevice());
 }
 
 double MaxAbsDiff(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a.to(torch::kFloat64) - b.to(torch::kFloat64)).abs().max().item<double>();
+  return (a.to(torch::kCPU, torch::kFloat64) - b.to(torch::kCPU, torch::kFloat64))
+      .abs()
+      .max()
+      .item<double>();
 }
 
 torch::Tensor SequenceLogits(LlamaModelImpl& model, const json& ids) {
   torch::NoGradGuard no_grad;
   const torch::Tensor x = Ids(ids);
   const int64_t T = x.size(1);
-  const torch::Tensor pos = torch::arange(T, torch::kInt64).unsqueeze(0);
-  const torch::Tensor valid = torch::ones({1, T}, torch::kBool);
+  const torch::Tensor pos = torch::arange(T, x.options()).unsqueeze(0);
+  const torch::Tensor valid = torch::ones({1, T}, x.options().dtype(torch::kBool));
   return model.Logits(model.Forward(model.Embed(x), pos, valid, nullptr, nullptr))[0];
 }
 
@@ -153,7 +172,7 @@ TEST_P(BaseModelReference, LogitsAndCandidateLogProbsMatchTransformers) {
   const std::string dir = absl::StrCat(ReferenceDir(), "/", GetParam());
   const json ref = ReadReference(dir + "/reference.json");
   ASSERT_FALSE(ref.is_null());
-  auto model = LlamaModelImpl::FromFolder(dir);
+  auto model = LlamaModelImpl::FromFolder(dir, TestDevice(), TestDtype());
   ASSERT_TRUE(model.ok()) << model.status();
   ExpectMatchesReference(*model, ref);
 }
@@ -192,7 +211,7 @@ LoraCase LoadLoraCase() {
   const std::string dir = ReferenceDir() + "/llama_lora";
   c.ref = ReadReference(dir + "/reference.json");
   if (c.ref.is_null()) return c;
-  auto model = LlamaModelImpl::FromFolder(dir + "/base");
+  auto model = LlamaModelImpl::FromFolder(dir + "/base", TestDevice(), TestDtype());
   EXPECT_TRUE(model.ok()) << model.status();
   if (!model.ok()) return c;
   absl::Status loaded = LoadAdapter(model->get(), dir + "/adapter");
@@ -202,6 +221,7 @@ LoraCase LoadLoraCase() {
   c.head = ValueHead(64, 32);
   absl::Status head = c.head->Load(dir + "/value_head.safetensors");
   EXPECT_TRUE(head.ok()) << head;
+  c.head->to(TestDevice(), TestDtype());
   return c;
 }
 
