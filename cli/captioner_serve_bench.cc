@@ -16,6 +16,7 @@
 #include "captioner_service/caption_server.h"
 #include "captioner_service/florence_captioner.h"
 #include "cli/commands.h"
+#include "models/device.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::cli {
@@ -58,6 +59,7 @@ int CaptionerServe(const Args& args) {
   p.AddInt("port", 50061, "listen port (0 = any free)");
   p.AddString("metrics-address", "127.0.0.1:9461", "host:port for /metrics ('' = none)");
   p.AddString("auth-token-file", "", "file holding the shared bearer token");
+  p.AddString("device", "cpu", "cpu, cuda or cuda:N (the model runs there)");
   AddServerFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
@@ -77,7 +79,10 @@ int CaptionerServe(const Args& args) {
   // thread and hold on to freed memory; two arenas keep resident memory flat under load
   // (measured: 424 -> 554 MiB over 60 s with the default, 358-382 MiB with 2).
   mallopt(M_ARENA_MAX, 2);
-  auto cap = captioner::FlorenceCaptioner::Load(p.GetString("model"));
+  auto device = models::ParseDevice(p.GetString("device"));
+  if (!device.ok()) return Fail(device.status());
+  if (absl::Status s = models::CheckDeviceAvailable(*device); !s.ok()) return Fail(s);
+  auto cap = captioner::FlorenceCaptioner::Load(p.GetString("model"), *device);
   if (!cap.ok()) return Fail(cap.status());
   sigset_t stop;
   sigemptyset(&stop);

@@ -160,7 +160,7 @@ int Cluster(const Args& args) {
     Child c{"captioner", {"viper", "captioner", "serve", "--model", config->captioner_model, "--port",
                           absl::StrCat(config->captioner_port), "--max-batch", absl::StrCat(config->captioner_max_batch),
                           "--max-wait-ms", absl::StrCat(config->captioner_max_wait_ms), "--address", config->bind_host,
-                          "--metrics-address", ""}};
+                          "--metrics-address", "", "--device", config->captioner_device}};
     if (!token_file.empty()) c.argv.insert(c.argv.end(), {"--auth-token-file", token_file});
     c.restart_on_exit = true;
     children.push_back(c);

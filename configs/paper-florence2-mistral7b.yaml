@@ -14,14 +14,17 @@ policy:
   init: runs/paper-bc/best                   # the BC adapter (adapter_config.json names the base)
   normalisation: token_mean
   perception: caption
+  device: cuda                               # learner ranks and actors (rank r uses GPU r % count)
+  dtype: bfloat16
 captioner:
   model: /models/Florence-2-base             # native transformers layout
-  port: 50071
+  device: cuda  port: 50071
   max_batch: 32
   max_wait_ms: 5
 learner:
   port: 50070
-  ranks: 4                                   # 4 x H100 in the paper; Gloo here, NCCL in a CUDA build
+  ranks: 4                                   # 4 x H100 in the paper
+  backend: nccl                              # c10d NCCL (needs a CUDA build); gloo on CPUs
   updates: 1250
   steps_per_update: 400
   max_policy_lag: 1

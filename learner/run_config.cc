@@ -67,6 +67,9 @@ absl::Status RunConfig::Validate() const {
   auto parsed_device = models::ParseDevice(device);
   if (!parsed_device.ok()) return bad(absl::StrCat("policy.", parsed_device.status().message()));
   if (auto d = models::ParseDtype(dtype); !d.ok()) return bad(absl::StrCat("policy.", d.status().message()));
+  if (auto d = models::ParseDevice(captioner_device); !d.ok()) {
+    return bad(absl::StrCat("captioner.", d.status().message()));
+  }
   auto backend = ParseCollectiveBackend(learner_backend);
   if (!backend.ok()) return bad(absl::StrCat("learner.backend: ", backend.status().message()));
   if (*backend == CollectiveBackend::kNccl && !parsed_device->is_cuda()) {
@@ -124,7 +127,7 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                   {"perception", Bind(&c.perception)}, {"device", Bind(&c.device)},
                   {"dtype", Bind(&c.dtype)}}},
       {"captioner", {{"model", Bind(&c.captioner_model)}, {"port", Bind(&c.captioner_port)},
-                     {"host", Bind(&c.captioner_host)},
+                     {"host", Bind(&c.captioner_host)}, {"device", Bind(&c.captioner_device)},
                      {"max_batch", Bind(&c.captioner_max_batch)}, {"max_wait_ms", Bind(&c.captioner_max_wait_ms)}}},
       {"learner", {{"port", Bind(&c.learner_port)}, {"host", Bind(&c.learner_host)}, {"ranks", Bind(&c.ranks)}, {"updates", Bind(&c.updates)},
                    {"backend", Bind(&c.learner_backend)},

@@ -36,6 +36,7 @@ struct RunConfig {
   std::string captioner_model = "runs/captioner";
   int captioner_port = 50071;
   std::string captioner_host = "127.0.0.1";  // where actors reach the captioning service
+  std::string captioner_device = "cpu";      // where `viper cluster` runs the captioner
   int captioner_max_batch = 16;
   int captioner_max_wait_ms = 5;
   // learner:

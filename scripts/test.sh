@@ -11,6 +11,12 @@ python=.venv/bin/python
 # what Hugging Face's tokenizers and sentencepiece (from the venv) give.
 tools/tokenizer-reference/unpack_vocabs.sh build/test_vocabs
 "$python" tools/tokenizer-reference/make_fixtures.py build/test_vocabs tests/fixtures/tokenizers --check
+# Small random models written by transformers / PEFT and what transformers, PEFT and Captum compute
+# on them, for the numerical reference tests (~30 s).
+"$python" tools/hf-reference/make_reference.py build/hf_reference build/test_vocabs
+if [ -f tools/hf-reference/florence2_reference.py ]; then
+  "$python" tools/hf-reference/florence2_reference.py build/hf_reference
+fi
 cd build
 ctest --output-on-failure -j "${JOBS:-$(nproc)}" --timeout 900
 echo "test.sh: all tests passed in $(( $(date +%s) - start )) s"

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <thread>
 
+#include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -355,6 +356,30 @@ int FreePort() {
 TEST_F(PpoTest, CollectiveRejectsARankOutsideTheWorld) {
   EXPECT_EQ(Collective::Connect("127.0.0.1", FreePort(), 2, 2, 5).status().code(),
             absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(PpoTest, CollectiveBackendNamesAndNcclWithoutAGpu) {
+  EXPECT_EQ(*ParseCollectiveBackend("gloo"), CollectiveBackend::kGloo);
+  EXPECT_EQ(*ParseCollectiveBackend("nccl"), CollectiveBackend::kNccl);
+  EXPECT_THAT(std::string(ParseCollectiveBackend("mpi").status().message()),
+              ::testing::HasSubstr("'mpi' is not one of: gloo, nccl"));
+  EXPECT_TRUE(CollectiveBackendAvailable(CollectiveBackend::kGloo).ok());
+  if (torch::cuda::is_available()) return;  // a GPU machine: NCCL is available there
+  // No GPU here: NCCL is refused up front with the reason (CUDA build or not), not by c10d.
+  const auto nccl = Collective::Connect("127.0.0.1", FreePort(), 0, 1, 5, CollectiveBackend::kNccl);
+  EXPECT_EQ(nccl.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(nccl.status().message()), ::testing::HasSubstr("backend nccl needs"));
+}
+
+// One Gloo rank through the real c10d backend: the sum of one is the tensor itself.
+TEST_F(PpoTest, OneGlooRankReducesAndBroadcasts) {
+  auto c = Collective::Connect("127.0.0.1", FreePort(), 0, 1, 30, CollectiveBackend::kGloo);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ((*c)->device(), torch::Device(torch::kCPU));
+  torch::Tensor t = torch::arange(5, torch::kFloat32);
+  (*c)->AllReduceSum(t);
+  EXPECT_TRUE(torch::equal(t, torch::arange(5, torch::kFloat32)));
+  EXPECT_EQ((*c)->BroadcastBytes("weights"), "weights");
 }
 
 // Issue acceptance criterion: R data-parallel ranks make the same update as one rank.

@@ -1,12 +1,11 @@
 #include "learner/run_config.h"
 
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <cstdlib>
 #include <fstream>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
 
@@ -25,7 +24,9 @@ class RunConfigTest : public ::testing::Test {
   void SetUp() override { ::unsetenv("VIPER_AUTH_TOKEN"); }
 };
 
-absl::StatusOr<RunConfig> Parse(const std::string& extra) { return ParseRunConfig(kBase + extra, kSource); }
+absl::StatusOr<RunConfig> Parse(const std::string& extra) {
+  return ParseRunConfig(kBase + extra, kSource);
+}
 
 std::string ErrorOf(const std::string& text) {
   auto c = ParseRunConfig(text, kSource);
@@ -99,9 +100,11 @@ TEST_F(RunConfigTest, HostWithAPortIsRefusedNamingTheKey) {
 TEST_F(RunConfigTest, EveryValueIsRead) {
   auto c = Parse(
       "run: {name: exp1, dir: /tmp/runs, seed: 7, threads: 2, auth_token: secret, bind: 0.0.0.0}\n"
-      "learner: {ranks: 2, updates: 3, steps_per_update: 64, max_policy_lag: 0, checkpoint_every: 2,\n"
+      "learner: {ranks: 2, updates: 3, steps_per_update: 64, max_policy_lag: 0, checkpoint_every: "
+      "2,\n"
       "          keep_checkpoints: 1, port: 6000, metrics_port: 9100, host: learner-0.viper}\n"
-      "ppo: {epochs: 2, minibatch_size: 16, clip: 0.1, gamma: 0.95, lambda: 0.9, learning_rate: 3e-5,\n"
+      "ppo: {epochs: 2, minibatch_size: 16, clip: 0.1, gamma: 0.95, lambda: 0.9, learning_rate: "
+      "3e-5,\n"
       "      normalise_advantages: false, value_fit_epochs: 5, value_fit_learning_rate: 2e-3,\n"
       "      reference_kl_coef: 0.3, baseline: task_mean}\n"
       "actors: {count: 3, envs_per_actor: 8, split: valid_seen, steps_per_version: -1}\n"
@@ -165,13 +168,16 @@ TEST_F(RunConfigTest, AuthTokenFallsBackToTheEnvironment) {
 TEST_F(RunConfigTest, ErrorsNameTheKeyAndTheSource) {
   EXPECT_THAT(ErrorOf(std::string(kBase) + "trainer: {epochs: 2}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("unknown section \"trainer\"")));
-  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {clipp: 0.1}\n"), AllOf(HasSubstr(kSource), HasSubstr("ppo.clipp")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {clipp: 0.1}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.clipp")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {epochs: many}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("ppo.epochs"), HasSubstr("wrong type")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "learner: {ranks: [1, 2]}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("learner.ranks"), HasSubstr("wrong type")));
-  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {clip: 0}\n"), AllOf(HasSubstr(kSource), HasSubstr("ppo.clip")));
-  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {gamma: 1.5}\n"), AllOf(HasSubstr(kSource), HasSubstr("ppo.gamma")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {clip: 0}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.clip")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {gamma: 1.5}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo.gamma")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {value_fit_epochs: -1}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("ppo.value_fit_epochs")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: {value_fit_learning_rate: 0}\n"),
@@ -188,8 +194,10 @@ TEST_F(RunConfigTest, ErrorsNameTheKeyAndTheSource) {
               AllOf(HasSubstr(kSource), HasSubstr("policy.perception")));
   EXPECT_THAT(ErrorOf("policy: {base: /m, normalisation: max}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("policy.normalisation")));
-  EXPECT_THAT(ErrorOf(std::string(kBase) + "run: {name: a/b}\n"), AllOf(HasSubstr(kSource), HasSubstr("run.name")));
-  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: 3\n"), AllOf(HasSubstr(kSource), HasSubstr("ppo must be a mapping")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "run: {name: a/b}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("run.name")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "ppo: 3\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("ppo must be a mapping")));
   EXPECT_THAT(ErrorOf("- a\n- b\n"), HasSubstr(kSource));
   EXPECT_THAT(ErrorOf("ppo: [\n"), AllOf(HasSubstr(kSource), HasSubstr("invalid YAML")));
   // policy.base has no default.
@@ -197,13 +205,15 @@ TEST_F(RunConfigTest, ErrorsNameTheKeyAndTheSource) {
 }
 
 TEST_F(RunConfigTest, EnvSectionIsHonoured) {
-  auto c = Parse("env:\n  episode_cap: 12\n  image_size: 64\n  render: false\n  data_version: \"2.1.3\"\n");
+  auto c = Parse(
+      "env:\n  episode_cap: 12\n  image_size: 64\n  render: false\n  data_version: \"2.1.3\"\n");
   ASSERT_TRUE(c.ok()) << c.status();
   EXPECT_EQ(c->env.episode_cap, 12);
   EXPECT_EQ(c->env.image_size, 64);
   EXPECT_FALSE(c->env.render);
   EXPECT_EQ(c->env.data_version, env::DataVersion::k2_1_3);
-  EXPECT_THAT(ErrorOf(std::string(kBase) + "env: {frames: 3}\n"), AllOf(HasSubstr(kSource), HasSubstr("env.frames")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "env: {frames: 3}\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("env.frames")));
   EXPECT_THAT(ErrorOf(std::string(kBase) + "env: {episode_cap: 0}\n"),
               AllOf(HasSubstr(kSource), HasSubstr("episode_cap")));
 }
@@ -231,8 +241,38 @@ TEST_F(RunConfigTest, ActorStepsPerVersion) {
   EXPECT_EQ(parsed->ActorStepsPerVersion(), 77);
 }
 
+// The GPU keys: read, defaulted to the CPU, and refused with the key named when bad or when the
+// NCCL backend is asked for without a CUDA device.
+TEST_F(RunConfigTest, DeviceDtypeAndBackend) {
+  auto defaults = Parse("");
+  ASSERT_TRUE(defaults.ok()) << defaults.status();
+  EXPECT_EQ(defaults->device, "cpu");
+  EXPECT_EQ(defaults->dtype, "float32");
+  EXPECT_EQ(defaults->learner_backend, "gloo");
+  EXPECT_EQ(defaults->captioner_device, "cpu");
+  auto gpu = Parse(
+      "  device: cuda:1\n  dtype: bfloat16\nlearner:\n  backend: nccl\ncaptioner:\n  device: "
+      "cuda\n");
+  ASSERT_TRUE(gpu.ok()) << gpu.status();
+  EXPECT_EQ(gpu->device, "cuda:1");
+  EXPECT_EQ(gpu->dtype, "bfloat16");
+  EXPECT_EQ(gpu->learner_backend, "nccl");
+  EXPECT_EQ(gpu->captioner_device, "cuda");
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "  device: tpu\n"),
+              AllOf(HasSubstr(kSource), HasSubstr("policy.device 'tpu'")));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "  dtype: float64\n"),
+              HasSubstr("policy.dtype 'float64'"));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "learner:\n  backend: mpi\n"),
+              HasSubstr("learner.backend: collective backend 'mpi'"));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "learner:\n  backend: nccl\n"),
+              HasSubstr("learner.backend nccl needs policy.device cuda"));
+  EXPECT_THAT(ErrorOf(std::string(kBase) + "captioner:\n  device: gpu0\n"),
+              HasSubstr("captioner.device 'gpu0'"));
+}
+
 TEST_F(RunConfigTest, LoadRunConfigNamesTheFile) {
-  const std::string path = ::testing::TempDir() + "/viper_run_config_" + std::to_string(::getpid()) + ".yaml";
+  const std::string path =
+      ::testing::TempDir() + "/viper_run_config_" + std::to_string(::getpid()) + ".yaml";
   {
     std::ofstream f(path);
     f << kBase << "ppo: {bogus: 1}\n";

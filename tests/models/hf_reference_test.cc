@@ -6,6 +6,7 @@
 // VIPER_HF_REFERENCE_DTYPE=float32|bfloat16 (bfloat16 gets sanity bars; the recorded maxima are
 // the figures).
 #include <torch/torch.h>
+#include <unistd.h>
 
 #include <cctype>
 #include <cstdlib>
@@ -26,6 +27,7 @@
 #include "models/hf_config.h"
 #include "models/integrated_gradients.h"
 #include "models/llama.h"
+#include "models/lora.h"
 #include "models/peft_adapter.h"
 #include "models/tokenizer.h"
 #include "models/value_head.h"
@@ -95,8 +97,20 @@ torch::Tensor ToTensor(const json& nested) {
   return torch::tensor(flat, torch::kFloat64).reshape(shape);
 }
 
+json ToJson(const torch::Tensor& t) {
+  const torch::Tensor c = t.to(torch::kCPU, torch::kFloat64).contiguous();
+  if (c.dim() == 1) {
+    return json(std::vector<double>(c.data_ptr<double>(), c.data_ptr<double>() + c.numel()));
+  }
+  json rows = json::array();
+  for (int64_t i = 0; i < c.size(0); ++i) rows.push_back(ToJson(c[i]));
+  return rows;
+}
+
 torch::Tensor Ids(const json& ids) {
-  return torch::tensor(ids.get<std::vector<int64_t>>(), torch::kInt64).unsqueeze(0).to(TestDevice());
+  return torch::tensor(ids.get<std::vector<int64_t>>(), torch::kInt64)
+      .unsqueeze(0)
+      .to(TestDevice());
 }
 
 double MaxAbsDiff(const torch::Tensor& a, const torch::Tensor& b) {
@@ -274,6 +288,58 @@ TEST(CaptumReference, IntegratedGradientsOfACandidateLogProb) {
   EXPECT_NEAR(result->f_baseline, ig["f_baseline"].get<double>(), kLogitBar);
   // Captum's convergence delta is sum(attr) - (F(x) - F(x')), our completeness gap.
   EXPECT_NEAR(result->completeness_gap, ig["delta"].get<double>(), 1e-3);
+}
+
+// The other way round: an adapter written by SaveAdapter (what BC and PPO checkpoints hold) and a
+// base folder written by SaveFolder (Policy::SaveBase) load in PEFT and transformers
+// (tools/hf-reference/check_roundtrip.py) and give our logits.
+TEST(PeftRoundTrip, WhatWeWriteLoadsInTransformersAndPeftWithOurLogits) {
+  const json ref = ReadReference(ReferenceDir() + "/llama_lora/reference.json");
+  ASSERT_FALSE(ref.is_null());
+  auto model = LlamaModelImpl::FromFolder(ReferenceDir() + "/llama_lora/base");
+  ASSERT_TRUE(model.ok()) << model.status();
+  const fs::path dir = fs::path(::testing::TempDir()) / absl::StrCat("viper_roundtrip_", getpid());
+  fs::remove_all(dir);
+  const std::string policy_dir = (dir / "policy").string(),
+                    adapter_dir = (dir / "adapter").string();
+  ASSERT_TRUE((*model)->SaveFolder(policy_dir).ok());
+  json expected = {{"sequences", ref["sequences"]}};
+  for (const json& s : ref["sequences"]) {
+    expected["base_logits"].push_back(ToJson(SequenceLogits(**model, s)));
+  }
+  LoraOptions lora;
+  lora.r = 4;
+  lora.alpha = 8;
+  lora.dropout = 0;
+  (*model)->EnableLora(lora);
+  torch::manual_seed(5);
+  {
+    torch::NoGradGuard no_grad;
+    for (auto& [name, t] : (*model)->LoraTensors()) t.normal_(0, 0.2);  // B too: not a no-op
+  }
+  ASSERT_TRUE(SaveAdapter(**model, adapter_dir, policy_dir).ok());
+  for (const json& s : ref["sequences"]) {
+    expected["adapted_logits"].push_back(ToJson(SequenceLogits(**model, s)));
+  }
+  const std::string expected_path = (dir / "expected.json").string();
+  const std::string result_path = (dir / "result.json").string();
+  std::ofstream(expected_path) << expected.dump();
+  const std::string command =
+      absl::StrCat(VIPER_PYTHON, " ", SourceDir(),
+                   "/tools/hf-reference/check_roundtrip.py --policy ", policy_dir, " --adapter ",
+                   adapter_dir, " --expected ", expected_path, " --out ", result_path);
+  ASSERT_EQ(std::system(command.c_str()), 0) << command;
+  const json result = ReadReference(result_path);
+  ASSERT_FALSE(result.is_null());
+  EXPECT_EQ(result["policy_class"], "LlamaForCausalLM");
+  EXPECT_EQ(result["peft_r"], 4);
+  EXPECT_EQ(result["peft_lora_alpha"].get<double>(), 8.0);
+  EXPECT_EQ(result["peft_target_modules"], json::array({"k_proj", "o_proj", "q_proj", "v_proj"}));
+  RecordProperty("policy_max_logit_diff", result["policy_max_logit_diff"].dump());
+  RecordProperty("peft_max_logit_diff", result["peft_max_logit_diff"].dump());
+  EXPECT_LE(result["policy_max_logit_diff"].get<double>(), kLogitBar);
+  EXPECT_LE(result["peft_max_logit_diff"].get<double>(), kLogitBar);
+  fs::remove_all(dir);
 }
 
 // The paper's real shapes, without weights: our loader on the config.json transformers writes

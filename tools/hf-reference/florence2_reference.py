@@ -36,7 +36,7 @@ import torch
 
 import transformers
 
-SEED = 1234
+SEED = 3  # with the weight scales below: varied generations, one row of each ends with EOS
 IMAGE_H, IMAGE_W = 64, 96  # non-square: row/column embeddings and the window padding both act
 VOCAB = 300
 IMAGE_TOKEN_ID = VOCAB - 1  # inside the vocabulary: transformers embeds the placeholder first
@@ -123,11 +123,15 @@ def build_model():
                 p.copy_(1.0 + 0.1 * torch.randn_like(p))
             elif name.endswith("shared.weight"):
                 p.copy_(0.45 * torch.randn_like(p))
-            elif "embed" in name:  # BART positions, 2D row/column tables
+            elif "embed_positions" in name:  # BART: large, so outputs don't just repeat the input
+                p.copy_(3.0 * torch.randn_like(p))
+            elif "embed" in name:  # the projector's 2D row/column tables
                 p.copy_(0.5 * torch.randn_like(p))
             else:
                 fan_in = p[0].numel()
                 p.copy_(torch.randn_like(p) / fan_in ** 0.5)
+        # A larger EOS row (tied: also the decoder_start input) so that some rows end before the limit.
+        model.model.language_model.shared.weight[TEXT["eos_token_id"]].mul_(1.5)
     return model.eval()
 
 
@@ -197,9 +201,11 @@ def main():
         ref["generation"][name] = {"settings": settings, "sequences": rows, "ids": ids}
         print(f"{name}: generated lengths {[len(i) for i in ids]} (a forced EOS gives "
               f"{MAX_NEW_TOKENS - 1}): {ids}")
-    # A reference worth having: generation that neither stops at once nor just runs to the limit.
-    greedy = ref["generation"]["greedy"]["ids"]
-    assert all(len(i) >= 10 for i in greedy), f"greedy generations too short: {greedy}"
+    # A reference worth having: generations that neither stop at once nor all run to the limit.
+    for name, gen in ref["generation"].items():
+        lengths = [len(i) for i in gen["ids"]]
+        assert min(lengths) >= 10, f"{name}: generations too short: {gen['ids']}"
+        assert min(lengths) < MAX_NEW_TOKENS - 1, f"{name}: no row ends with its own EOS: {gen['ids']}"
 
     model.save_pretrained(folder, safe_serialization=True)
     processor = transformers.CLIPImageProcessor(
