@@ -52,6 +52,12 @@ set(_viper_torch_includes "SHELL:-idirafter ${VIPER_TORCH_ROOT}/include"
 add_library(viper_torch INTERFACE)
 add_library(viper::torch ALIAS viper_torch)
 target_compile_options(viper_torch INTERFACE ${_viper_torch_includes})
+# The manylinux wheels export their own copies of std::filesystem (and other newer libstdc++
+# symbols) from libtorch.so / libtorch_cpu.so. Listed first, the system libstdc++ precedes them in
+# the symbol lookup order, so our calls bind to it: through libtorch's copy,
+# std::filesystem::remove_all jumped to address 0 here.
+target_link_libraries(viper_torch INTERFACE "-Wl,--push-state,--no-as-needed" stdc++
+                      "-Wl,--pop-state")
 target_compile_features(viper_torch INTERFACE cxx_std_17)
 
 if(_viper_use_cuda)

@@ -20,8 +20,11 @@ function(viper_test name)
       file(WRITE ${CMAKE_BINARY_DIR}/viper_test_torch_pch.cc "// precompiled-header holder\n")
       add_library(viper_test_torch_pch STATIC ${CMAKE_BINARY_DIR}/viper_test_torch_pch.cc)
       target_link_libraries(viper_test_torch_pch PUBLIC viper::torch GTest::gmock)
+      # A precompiled header is only used under the same macros: -pthread (_REENTRANT) for all.
+      target_compile_options(viper_test_torch_pch PUBLIC -pthread)
       target_precompile_headers(viper_test_torch_pch PRIVATE <torch/torch.h>)
     endif()
+    target_compile_options(${name} PRIVATE -pthread)
     target_precompile_headers(${name} REUSE_FROM viper_test_torch_pch)
   endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60

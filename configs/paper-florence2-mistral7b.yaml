@@ -18,7 +18,8 @@ policy:
   dtype: bfloat16
 captioner:
   model: /models/Florence-2-base             # native transformers layout
-  device: cuda  port: 50071
+  device: cuda
+  port: 50071
   max_batch: 32
   max_wait_ms: 5
 learner:

@@ -4,9 +4,11 @@
 #include <fstream>
 #include <set>
 #include <sstream>
+#include <type_traits>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "common/status_macros.h"
 #include "nlohmann/json.hpp"
 #include "models/safetensors.h"
 
@@ -58,6 +60,26 @@ absl::Status SaveAdapter(const LlamaModelImpl& model, const std::string& dir, co
   return WriteSafetensors(dir + "/adapter_model.safetensors", tensors, {{"format", "pt"}});
 }
 
+namespace {
+
+// adapter_config.json fields PEFT may write as null (it does for base_model_name_or_path when the
+// base has no name): absent or null gives the default, another type is an error naming the field.
+template <typename T>
+absl::StatusOr<T> OptionalField(const json& j, const char* field, T fallback, const std::string& path) {
+  auto it = j.find(field);
+  if (it == j.end() || it->is_null()) return fallback;
+  const bool type_ok = std::is_same_v<T, bool>          ? it->is_boolean()
+                       : std::is_same_v<T, std::string> ? it->is_string()
+                                                        : it->is_number();
+  if (!type_ok) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(path, ": field '", field, "' has the wrong type (", it->type_name(), ")"));
+  }
+  return it->get<T>();
+}
+
+}  // namespace
+
 absl::StatusOr<AdapterConfig> ReadAdapterConfig(const std::string& dir) {
   const std::string path = dir + "/adapter_config.json";
   std::ifstream in(path);
@@ -69,24 +91,33 @@ absl::StatusOr<AdapterConfig> ReadAdapterConfig(const std::string& dir) {
   auto field_error = [&](const char* field, const char* what) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": field '", field, "' ", what));
   };
-  if (j.value("peft_type", "") != "LORA") return field_error("peft_type", "must be \"LORA\"");
+  VIPER_ASSIGN_OR_RETURN(const std::string peft_type, OptionalField<std::string>(j, "peft_type", "", path));
+  if (peft_type != "LORA") return field_error("peft_type", "must be \"LORA\"");
   AdapterConfig c;
   if (!j.contains("r") || !j["r"].is_number_integer() || j["r"].get<int>() < 1) return field_error("r", "must be a positive integer");
   c.lora.r = j["r"].get<int>();
   if (!j.contains("lora_alpha") || !j["lora_alpha"].is_number()) return field_error("lora_alpha", "must be a number");
   c.lora.alpha = j["lora_alpha"].get<double>();
-  c.lora.dropout = j.value("lora_dropout", 0.0);
-  c.lora.use_rslora = j.value("use_rslora", false);
-  if (j.value("use_dora", false)) return absl::UnimplementedError(absl::StrCat(path, ": DoRA adapters are not supported"));
-  if (j.value("bias", "none") != "none") return absl::UnimplementedError(absl::StrCat(path, ": LoRA bias '", j.value("bias", ""), "' is not supported"));
-  if (j.value("fan_in_fan_out", false)) return field_error("fan_in_fan_out", "must be false for Llama/Mistral");
-  if (j.contains("rank_pattern") && j["rank_pattern"].is_object() && !j["rank_pattern"].empty()) {
-    return absl::UnimplementedError(absl::StrCat(path, ": rank_pattern is not supported"));
+  VIPER_ASSIGN_OR_RETURN(c.lora.dropout, OptionalField<double>(j, "lora_dropout", 0.0, path));
+  VIPER_ASSIGN_OR_RETURN(c.lora.use_rslora, OptionalField<bool>(j, "use_rslora", false, path));
+  VIPER_ASSIGN_OR_RETURN(const bool dora, OptionalField<bool>(j, "use_dora", false, path));
+  if (dora) return absl::UnimplementedError(absl::StrCat(path, ": DoRA adapters are not supported"));
+  VIPER_ASSIGN_OR_RETURN(const std::string bias, OptionalField<std::string>(j, "bias", "none", path));
+  if (bias != "none") return absl::UnimplementedError(absl::StrCat(path, ": LoRA bias '", bias, "' is not supported"));
+  VIPER_ASSIGN_OR_RETURN(const bool fan_in_fan_out, OptionalField<bool>(j, "fan_in_fan_out", false, path));
+  if (fan_in_fan_out) return field_error("fan_in_fan_out", "must be false for Llama/Mistral");
+  for (const char* pattern : {"rank_pattern", "alpha_pattern"}) {
+    if (j.contains(pattern) && j[pattern].is_object() && !j[pattern].empty()) {
+      return absl::UnimplementedError(absl::StrCat(path, ": ", pattern, " is not supported"));
+    }
   }
-  const json& tm = j["target_modules"];
+  const json& tm = j.contains("target_modules") ? j["target_modules"] : json();
   c.lora.target_modules.clear();
   if (tm.is_array()) {
-    for (const auto& m : tm) c.lora.target_modules.push_back(m.get<std::string>());
+    for (const auto& m : tm) {
+      if (!m.is_string()) return field_error("target_modules", "must list module names as strings");
+      c.lora.target_modules.push_back(m.get<std::string>());
+    }
   } else if (tm.is_string()) {
     return absl::UnimplementedError(absl::StrCat(path, ": target_modules as a regex is not supported"));
   } else {
@@ -96,7 +127,8 @@ absl::StatusOr<AdapterConfig> ReadAdapterConfig(const std::string& dir) {
   for (const auto& m : c.lora.target_modules) {
     if (!kKnown.count(m)) return field_error("target_modules", absl::StrCat("names unknown module '", m, "'").c_str());
   }
-  c.base_model_name_or_path = j.value("base_model_name_or_path", "");
+  VIPER_ASSIGN_OR_RETURN(c.base_model_name_or_path,
+                         OptionalField<std::string>(j, "base_model_name_or_path", "", path));
   if (j.contains("task_type") && j["task_type"].is_string()) c.task_type = j["task_type"].get<std::string>();
   return c;
 }

@@ -14,9 +14,7 @@ tools/tokenizer-reference/unpack_vocabs.sh build/test_vocabs
 # Small random models written by transformers / PEFT and what transformers, PEFT and Captum compute
 # on them, for the numerical reference tests (~30 s).
 "$python" tools/hf-reference/make_reference.py build/hf_reference build/test_vocabs
-if [ -f tools/hf-reference/florence2_reference.py ]; then
-  "$python" tools/hf-reference/florence2_reference.py build/hf_reference
-fi
+"$python" tools/hf-reference/florence2_reference.py build/hf_reference
 cd build
 ctest --output-on-failure -j "${JOBS:-$(nproc)}" --timeout 900
 echo "test.sh: all tests passed in $(( $(date +%s) - start )) s"

@@ -38,8 +38,8 @@ torch::Tensor LogProbs(const agent::Policy& p) {
 
 // Null when the optimizer holds no state for `p`.
 const torch::optim::AdamParamState* AdamState(torch::optim::Optimizer& opt, const torch::Tensor& p) {
-  // libtorch keys the per-parameter state by the TensorImpl address, as text.
-  auto it = opt.state().find(c10::guts::to_string(p.unsafeGetTensorImpl()));
+  // libtorch keys the per-parameter state by the TensorImpl address.
+  auto it = opt.state().find(p.unsafeGetTensorImpl());
   if (it == opt.state().end()) return nullptr;
   return static_cast<const torch::optim::AdamParamState*>(it->second.get());
 }

@@ -11,6 +11,4 @@ viper_test(flat_parameters_test SRCS flat_parameters_test.cc LIBS viper_models)
 viper_test(hf_reference_test SRCS hf_reference_test.cc LIBS viper_models viper_tokenizers)
 # The round-trip test runs tools/hf-reference/check_roundtrip.py with the venv's Python.
 target_compile_definitions(hf_reference_test PRIVATE VIPER_PYTHON="${VIPER_PYTHON}")
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/hf_reference_florence2_test.cc)
-  viper_test(hf_reference_florence2_test SRCS hf_reference_florence2_test.cc LIBS viper_models viper_tokenizers)
-endif()
+viper_test(hf_reference_florence2_test SRCS hf_reference_florence2_test.cc LIBS viper_models viper_tokenizers)

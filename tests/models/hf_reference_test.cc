@@ -162,7 +162,7 @@ void ExpectMatchesReference(const std::shared_ptr<LlamaModelImpl>& model, const 
   for (size_t s = 0; s < ref["sequences"].size(); ++s) {
     const double d =
         MaxAbsDiff(SequenceLogits(*model, ref["sequences"][s]), ToTensor(ref["logits"][s]));
-    RecordProperty(absl::StrCat("max_logit_diff_", s), absl::StrCat(d));
+    ::testing::Test::RecordProperty(absl::StrCat("max_logit_diff_", s), absl::StrCat(d));
     EXPECT_LE(d, kLogitBar) << "sequence " << s << " of " << ref["sequences"][s].size()
                             << " tokens";
   }
@@ -173,8 +173,10 @@ void ExpectMatchesReference(const std::shared_ptr<LlamaModelImpl>& model, const 
         ScoreDiff(ActionScorer(model, head, ScoreNormalisation::kSum), ref, "sum", mode);
     const double mean =
         ScoreDiff(ActionScorer(model, head, ScoreNormalisation::kTokenMean), ref, "mean", mode);
-    RecordProperty(absl::StrCat("max_sum_logprob_diff_", mode_name), absl::StrCat(sum));
-    RecordProperty(absl::StrCat("max_mean_logprob_diff_", mode_name), absl::StrCat(mean));
+    ::testing::Test::RecordProperty(absl::StrCat("max_sum_logprob_diff_", mode_name),
+                                    absl::StrCat(sum));
+    ::testing::Test::RecordProperty(absl::StrCat("max_mean_logprob_diff_", mode_name),
+                                    absl::StrCat(mean));
     EXPECT_LE(sum, kLogitBar) << mode_name << " mode, summed log-probs";
     EXPECT_LE(mean, kLogitBar) << mode_name << " mode, token-mean log-probs";
   }
@@ -386,31 +388,30 @@ INSTANTIATE_TEST_SUITE_P(Shapes, RealShapes, ::testing::Values("mistral-7b-v0.1"
                            return n;
                          });
 
-// Mistral-7B-v0.1's tokenizer.json as transformers writes it from the genuine tokenizer.model
-// gives sentencepiece's ids (fixture mistral_v1) on every fixture string without special-token
-// text (HF's tokenizer.json matches "<s>" in text as the special token, sentencepiece does not).
-TEST(RealShapes, MistralTokenizerJsonWrittenByTransformersMatchesSentencePiece) {
-  const std::string path = ReferenceDir() + "/shapes/mistral-7b-v0.1/tokenizer.json";
-  ASSERT_TRUE(fs::exists(path)) << "missing " << path;
-  auto tok = LoadTokenizer(path);
+// Mistral-7B-v0.1's tokenizer.json as transformers 5 writes it from the genuine tokenizer.model:
+// our loader gives the ids of the `tokenizers` library on the same file for every fixture string.
+// (That file itself differs from sentencepiece on strings with a leading space, which its Metaspace
+// pre-tokenizer does not double; the count is recorded, not asserted: it is transformers' choice.)
+TEST(RealShapes, MistralTokenizerJsonWrittenByTransformersMatchesTokenizers) {
+  const std::string dir = ReferenceDir() + "/shapes/mistral-7b-v0.1";
+  const json ref = ReadReference(dir + "/tokenizer_reference.json");
+  ASSERT_FALSE(ref.is_null());
+  auto tok = LoadTokenizer(dir + "/tokenizer.json");
   ASSERT_TRUE(tok.ok()) << tok.status();
-  const json fixture =
-      ReadReference(SourceDir() + "/tests/fixtures/tokenizers/mistral_v1.expected.json");
-  ASSERT_FALSE(fixture.is_null());
-  int compared = 0, failures = 0;
-  for (const json& c : fixture["cases"]) {
+  EXPECT_EQ((*tok)->vocab_size(), 32000);
+  int failures = 0;
+  for (const json& c : ref["cases"]) {
     const std::string text = c["text"].get<std::string>();
-    if (text.find("<s>") != std::string::npos || text.find("</s>") != std::string::npos ||
-        text.find("<unk>") != std::string::npos) {
-      continue;
-    }
-    ++compared;
-    if ((*tok)->Encode(text, true) != c["ids"].get<std::vector<int32_t>>() && ++failures <= 5) {
-      ADD_FAILURE() << json(text).dump();
+    const auto got = (*tok)->Encode(text, true);
+    if (got != c["ids"].get<std::vector<int32_t>>() && ++failures <= 5) {
+      ADD_FAILURE() << json(text).dump() << "\n  expected " << c["ids"].dump() << "\n  got      "
+                    << json(got).dump();
     }
   }
-  EXPECT_GE(compared, 300);
-  EXPECT_EQ(failures, 0) << "of " << compared;
+  EXPECT_GE(ref["cases"].size(), 300u);
+  EXPECT_EQ(failures, 0) << "of " << ref["cases"].size();
+  RecordProperty("strings", absl::StrCat(ref["cases"].size()));
+  RecordProperty("hf_file_differs_from_sentencepiece", ref["differ_from_sentencepiece"].dump());
 }
 
 }  // namespace

@@ -1,18 +1,19 @@
 #!/usr/bin/env python3
-"""Writes a tiny random Florence-2 in transformers' native layout (Florence2ForConditionalGeneration)
-with what transformers computes on it, for tests/models/hf_reference_florence2_test.cc. CPU, float32,
-eager attention, fixed seeds; runs in a few seconds.
+"""Writes a tiny random Florence-2 in transformers' native layout
+(Florence2ForConditionalGeneration) with what transformers computes on it, for
+tests/models/hf_reference_florence2_test.cc. CPU, float32, eager attention, fixed seeds; runs in
+a few seconds.
 
 Layout of OUT_DIR:
-  florence2_native/config.json, model.safetensors, generation_config.json   save_pretrained
-  florence2_native/preprocessor_config.json     CLIPImageProcessor (the native Florence-2 processor)
-  florence2_native/reference.json               inputs, generation settings and the reference numbers
+  florence2_native/config.json, model.safetensors, generation_config.json: save_pretrained
+  florence2_native/preprocessor_config.json: CLIPImageProcessor (Florence-2's native processor)
+  florence2_native/reference.json: inputs, generation settings and the reference numbers
 
 reference.json:
   pixel_values [B, 3, H, W]     already normalised (what the model consumes)
-  text_ids, text_mask [B, T]    the prompts as our Encode takes them: `<s> … </s>`, right-padded with
-                                pad_token_id; transformers got [<image> × N ; text_ids] and the mask
-                                [1 × N ; text_mask] (what Florence2Processor builds)
+  text_ids, text_mask [B, T]    the prompts as our Encode takes them: `<s> … </s>`, right-padded
+                                with pad_token_id; transformers got [<image> × N ; text_ids] and
+                                the mask [1 × N ; text_mask] (what Florence2Processor builds)
   image_token_id, num_image_tokens
   vision_features [B, h*w, C]   the DaViT's last stage (row-major tokens), for diagnosis
   image_tokens [B, N, d_model]  get_image_features(pixel_values).pooler_output (projector output)
@@ -26,7 +27,7 @@ reference.json:
 
 Usage: florence2_reference.py OUT_DIR
 """
-# No original-layout case: transformers 5.27 has only the native Florence2 classes; the microsoft layout (Florence2LanguageForConditionalGeneration, DaViT convs.N.proj, ...) exists only as hub remote code (trust_remote_code), which cannot be fetched here, and no converter ships with transformers.
+# No original-layout case: transformers 5.27 ships only the native Florence2 classes (no converter); the microsoft layout is hub remote code (trust_remote_code), unreachable offline.
 import json
 import os
 import sys
@@ -94,10 +95,11 @@ COMMON = dict(
 )
 GENERATIONS = {
     "greedy": dict(COMMON, num_beams=1, repetition_penalty=1.0, no_repeat_ngram_size=0),
-    # The paper's captioning settings; early_stopping is filled in with the model's default.
+    # The paper's captioning settings; early_stopping is the default generate() applies (False).
     "beam3": dict(COMMON, num_beams=3, repetition_penalty=1.08, no_repeat_ngram_size=3),
-    "beam3_early_stopping": dict(COMMON, num_beams=3, repetition_penalty=1.08, no_repeat_ngram_size=3,
-                                 early_stopping=True),
+    # The same with early_stopping=True (GenerationOptions' default on the C++ side).
+    "beam3_early_stopping": dict(COMMON, num_beams=3, repetition_penalty=1.08,
+                                 no_repeat_ngram_size=3, early_stopping=True),
 }
 
 
@@ -105,8 +107,8 @@ def build_model():
     torch.manual_seed(SEED)
     vision = transformers.Florence2VisionConfig(**VISION)
     text = transformers.BartConfig(**TEXT)
-    config = transformers.Florence2Config(vision_config=vision.to_dict(), text_config=text.to_dict(),
-                                          image_token_id=IMAGE_TOKEN_ID)
+    config = transformers.Florence2Config(vision_config=vision.to_dict(),
+                                          text_config=text.to_dict(), image_token_id=IMAGE_TOKEN_ID)
     config._attn_implementation = "eager"
     model = transformers.Florence2ForConditionalGeneration(config)
     model.config._attn_implementation = "eager"
@@ -130,7 +132,7 @@ def build_model():
             else:
                 fan_in = p[0].numel()
                 p.copy_(torch.randn_like(p) / fan_in ** 0.5)
-        # A larger EOS row (tied: also the decoder_start input) so that some rows end before the limit.
+        # A larger EOS row (tied: also the decoder_start input), so some rows end before the limit.
         model.model.language_model.shared.weight[TEXT["eos_token_id"]].mul_(1.5)
     return model.eval()
 
@@ -189,7 +191,12 @@ def main():
         "generation_config": model.generation_config.to_diff_dict(),
         "generation": {},
     }
+    # The model's generation config leaves early_stopping unset (None); generate() then applies the
+    # global default (False). Recorded as the effective value.
     default_early_stopping = model.generation_config.early_stopping
+    if default_early_stopping is None:
+        default_early_stopping = transformers.GenerationConfig()._get_default_generation_params()[
+            "early_stopping"]
     for name, settings in GENERATIONS.items():
         settings = dict(settings)
         settings.setdefault("early_stopping", default_early_stopping)
@@ -205,7 +212,7 @@ def main():
     for name, gen in ref["generation"].items():
         lengths = [len(i) for i in gen["ids"]]
         assert min(lengths) >= 10, f"{name}: generations too short: {gen['ids']}"
-        assert min(lengths) < MAX_NEW_TOKENS - 1, f"{name}: no row ends with its own EOS: {gen['ids']}"
+        assert min(lengths) < MAX_NEW_TOKENS - 1, f"{name}: no row ends with EOS: {gen['ids']}"
 
     model.save_pretrained(folder, safe_serialization=True)
     processor = transformers.CLIPImageProcessor(

@@ -15,6 +15,7 @@ Usage: make_reference.py [OUT]        (scripts/test.sh runs it before ctest)
 """
 import json
 import os
+import shutil
 import sys
 
 import torch
@@ -22,6 +23,8 @@ import torch
 import captum.attr
 import peft
 import safetensors.torch
+import sentencepiece
+import tokenizers
 import transformers
 
 # A prompt and candidate actions in token ids; the vocabularies are random, only lengths matter.
@@ -208,7 +211,7 @@ REAL_SHAPES = {
 }
 
 
-def make_shapes(out, vocab_dir):
+def make_shapes(out, vocab_dir, strings_file):
     for name, make_config in REAL_SHAPES.items():
         folder = os.path.join(out, "shapes", name)
         config = make_config()
@@ -221,13 +224,28 @@ def make_shapes(out, vocab_dir):
                    {"parameters": count, "tensors": tensors,
                     "tied": bool(config.tie_word_embeddings)})
     # Mistral-7B-v0.1's tokenizer files as transformers writes them from the genuine
-    # tokenizer.model (mistral-common's v1), with the sentencepiece ids of the fixture strings.
+    # tokenizer.model (mistral-common's v1): AutoTokenizer converts a folder holding tokenizer.model
+    # and tokenizer_config.json, as it does for the published checkpoint. Beside them, the ids the
+    # `tokenizers` library and sentencepiece give every fixture string.
     spm_model = os.path.join(vocab_dir, "mistral_v1", "tokenizer.model")
-    if os.path.exists(spm_model):
-        folder = os.path.join(out, "shapes", "mistral-7b-v0.1")
-        tok = transformers.LlamaTokenizerFast(vocab_file=spm_model, legacy=True,
-                                              add_bos_token=True, add_eos_token=False)
-        tok.save_pretrained(folder)
+    folder = os.path.join(out, "shapes", "mistral-7b-v0.1")
+    source = os.path.join(out, "shapes", "mistral-7b-v0.1-spm")
+    os.makedirs(source, exist_ok=True)
+    shutil.copy(spm_model, os.path.join(source, "tokenizer.model"))
+    write_json(os.path.join(source, "tokenizer_config.json"), {
+        "tokenizer_class": "LlamaTokenizer", "legacy": True, "add_bos_token": True,
+        "add_eos_token": False, "bos_token": "<s>", "eos_token": "</s>", "unk_token": "<unk>"})
+    transformers.AutoTokenizer.from_pretrained(source).save_pretrained(folder)
+    fast = tokenizers.Tokenizer.from_file(os.path.join(folder, "tokenizer.json"))
+    spm = sentencepiece.SentencePieceProcessor(model_file=spm_model)
+    with open(strings_file) as f:
+        strings = json.load(f)["strings"]
+    cases = [{"text": t, "ids": fast.encode(t).ids, "spm_ids": [spm.bos_id()] + spm.encode(t)}
+             for t in strings]
+    write_json(os.path.join(folder, "tokenizer_reference.json"), {
+        "reference": f"tokenizers {tokenizers.__version__} on the tokenizer.json above",
+        "differ_from_sentencepiece": sum(c["ids"] != c["spm_ids"] for c in cases),
+        "cases": cases})
 
 
 def main():
@@ -238,7 +256,8 @@ def main():
     for i, (name, (kind, cfg)) in enumerate(CASES.items()):
         make_base_case(out, name, kind, cfg, seed=100 + i)
     make_lora_case(out, seed=200)
-    make_shapes(out, vocab_dir)
+    make_shapes(out, vocab_dir, os.path.join(os.path.dirname(__file__), "..", "..", "tests",
+                                             "fixtures", "tokenizers", "strings.json"))
     with open(os.path.join(out, "VERSIONS"), "w") as f:
         f.write(f"torch {torch.__version__}\ntransformers {transformers.__version__}\n"
                 f"peft {peft.__version__}\ncaptum {captum.__version__}\n")
