@@ -73,11 +73,15 @@ def build_model(kind, config_kwargs, seed):
         config = transformers.MistralConfig(**config_kwargs)
         model = transformers.MistralForCausalLM(config)
     model.config._attn_implementation = attn
-    # transformers initialises RMSNorm weights to 1; random ones test that they are read.
+    # transformers initialises RMSNorm weights to 1; random ones test that they are read. Query and
+    # key weights 8x transformers' init (std 0.16) make attention peaked, so that positions (RoPE,
+    # its scaling, the window) move the logits well past the 1e-4 bar when they are wrong.
     with torch.no_grad():
         for name, p in model.named_parameters():
             if "norm" in name:
                 p.copy_(1.0 + 0.1 * torch.randn_like(p))
+            elif "q_proj" in name or "k_proj" in name:
+                p.mul_(8.0)
     return model.eval()
 
 

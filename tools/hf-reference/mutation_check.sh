@@ -18,7 +18,10 @@ mutations=(
 restore() {
   for m in "${mutations[@]}"; do
     IFS='|' read -r _ file _ _ <<<"$m"
-    [ -f "$file.mutation-backup" ] && mv "$file.mutation-backup" "$file"
+    if [ -f "$file.mutation-backup" ]; then
+      mv "$file.mutation-backup" "$file"
+      touch "$file"  # newer than the mutant's object, so the build recompiles it
+    fi
   done
 }
 trap restore EXIT INT TERM
@@ -42,12 +45,13 @@ for m in "${mutations[@]}"; do
   fi
   build/tests/models/hf_reference_test >/tmp/mutation_$name.log 2>&1
   failed=$(grep -E '^\[  FAILED  \] [A-Za-z]' /tmp/mutation_$name.log | grep -v 'listed below' |
-           sed 's/\[  FAILED  \] //; s/ (.*//' | sort -u | tr '\n' ' ')
+           sed 's/\[  FAILED  \] //; s/ (.*//; s/, where.*//' | sort -u | tr '\n' ' ')
   printf '%-18s %-45s %s\n' "$name" "$what" "${failed:-NONE}"
   [ -n "$failed" ] && caught=$((caught + 1))
   mv "$file.mutation-backup" "$file"
+  touch "$file"
 done
 restore
-cmake --build build --target hf_reference_test >/dev/null 2>&1
+cmake --build build >/dev/null 2>&1
 echo "mutation_check: $caught of ${#mutations[@]} mutations caught"
 [ "$caught" -eq "${#mutations[@]}" ]
