@@ -158,7 +158,8 @@ run_checks() {
     reference_step reference_cuda_float32 cuda float32 "$tests/hf_reference_test"
     reference_step reference_cuda_bfloat16 cuda bfloat16 "$tests/hf_reference_test"
     if [ -x "$tests/hf_reference_florence2_test" ]; then
-      reference_step florence_reference_cuda_float32 cuda float32 "$tests/hf_reference_florence2_test"
+      # (this test does not read VIPER_HF_REFERENCE_DEVICE yet: it runs on the CPU there too)
+      reference_step florence_reference_cpu_float32 cpu float32 "$tests/hf_reference_florence2_test"
     fi
     step bench_scorer 300 "$viper" bench scorer --shape mistral-7b --device cuda \
       --dtype bfloat16 --skip-naive --ppo-steps 400 --ppo-epochs 1 --backend nccl --json
