@@ -20,52 +20,23 @@
 #include "models/florence2.h"
 #include "models/generation.h"
 #include "nlohmann/json.hpp"
+#include "tests/models/hf_reference_io.h"
 
 namespace viper::models {
 namespace {
 
 using json = nlohmann::json;
+using hf_reference::MaxAbsDiff;
+using hf_reference::SourceDir;
+using hf_reference::ToTensor;
 
 constexpr double kBar = 1e-4;
 constexpr char kCommand[] =
     ".venv/bin/python tools/hf-reference/florence2_reference.py build/hf_reference";
 
-std::string SourceDir() {
-  const char* dir = std::getenv("VIPER_SOURCE_DIR");
-  return dir != nullptr ? dir : ".";
-}
-
-std::string CaseDir() {
-  const char* dir = std::getenv("VIPER_HF_REFERENCE");
-  return (dir != nullptr ? std::string(dir) : SourceDir() + "/build/hf_reference") +
-         "/florence2_native";
-}
-
-torch::Tensor ToTensor(const json& nested) {
-  std::vector<double> flat;
-  std::vector<int64_t> shape;
-  const json* level = &nested;
-  while (level->is_array()) {
-    shape.push_back(static_cast<int64_t>(level->size()));
-    if (level->empty()) break;
-    level = &(*level)[0];
-  }
-  std::function<void(const json&)> walk = [&](const json& j) {
-    if (j.is_array()) {
-      for (const json& e : j) walk(e);
-    } else {
-      flat.push_back(j.get<double>());
-    }
-  };
-  walk(nested);
-  return torch::tensor(flat, torch::kFloat64).reshape(shape);
-}
+std::string CaseDir() { return hf_reference::ReferenceDir() + "/florence2_native"; }
 
 torch::Tensor IdTensor(const json& nested) { return ToTensor(nested).to(torch::kInt64); }
-
-double MaxAbsDiff(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a.to(torch::kFloat64) - b.to(torch::kFloat64)).abs().max().item<double>();
-}
 
 struct Case {
   std::shared_ptr<Florence2ModelImpl> model;

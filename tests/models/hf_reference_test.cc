@@ -32,11 +32,16 @@
 #include "models/tokenizer.h"
 #include "models/value_head.h"
 #include "nlohmann/json.hpp"
+#include "tests/models/hf_reference_io.h"
 
 namespace viper::models {
 namespace {
 
 using json = nlohmann::json;
+using hf_reference::MaxAbsDiff;
+using hf_reference::ReferenceDir;
+using hf_reference::SourceDir;
+using hf_reference::ToTensor;
 namespace fs = std::filesystem;
 
 torch::Device TestDevice() {
@@ -54,16 +59,6 @@ torch::ScalarType TestDtype() {
 const double kLogitBar = TestDtype() == torch::kFloat32 ? 1e-4 : 0.5;
 const double kIgRelativeBar = TestDtype() == torch::kFloat32 ? 1e-4 : 0.2;
 
-std::string SourceDir() {
-  const char* dir = std::getenv("VIPER_SOURCE_DIR");
-  return dir != nullptr ? dir : ".";
-}
-
-std::string ReferenceDir() {
-  const char* dir = std::getenv("VIPER_HF_REFERENCE");
-  return dir != nullptr ? dir : SourceDir() + "/build/hf_reference";
-}
-
 // Fails (never skips) when the reference has not been generated.
 json ReadReference(const std::string& path) {
   std::ifstream in(path);
@@ -75,26 +70,6 @@ json ReadReference(const std::string& path) {
   std::stringstream s;
   s << in.rdbuf();
   return json::parse(s.str());
-}
-
-torch::Tensor ToTensor(const json& nested) {
-  std::vector<double> flat;
-  std::vector<int64_t> shape;
-  const json* level = &nested;
-  while (level->is_array()) {
-    shape.push_back(static_cast<int64_t>(level->size()));
-    if (level->empty()) break;
-    level = &(*level)[0];
-  }
-  std::function<void(const json&)> walk = [&](const json& j) {
-    if (j.is_array()) {
-      for (const json& e : j) walk(e);
-    } else {
-      flat.push_back(j.get<double>());
-    }
-  };
-  walk(nested);
-  return torch::tensor(flat, torch::kFloat64).reshape(shape);
 }
 
 json ToJson(const torch::Tensor& t) {
@@ -111,13 +86,6 @@ torch::Tensor Ids(const json& ids) {
   return torch::tensor(ids.get<std::vector<int64_t>>(), torch::kInt64)
       .unsqueeze(0)
       .to(TestDevice());
-}
-
-double MaxAbsDiff(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a.to(torch::kCPU, torch::kFloat64) - b.to(torch::kCPU, torch::kFloat64))
-      .abs()
-      .max()
-      .item<double>();
 }
 
 torch::Tensor SequenceLogits(LlamaModelImpl& model, const json& ids) {
