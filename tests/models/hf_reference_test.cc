@@ -24,6 +24,8 @@
 #include "gtest/gtest.h"
 #include "models/action_scorer.h"
 #include "models/device.h"
+#include "models/florence2.h"
+#include "models/florence2_config.h"
 #include "models/hf_config.h"
 #include "models/integrated_gradients.h"
 #include "models/llama.h"
@@ -347,6 +349,37 @@ TEST_P(RealShapes, TensorNamesShapesAndCountMatchTransformers) {
   }
   EXPECT_EQ(count, ref["parameters"].get<int64_t>());
   RecordProperty("parameters", absl::StrCat(count));
+}
+
+// Florence-2-base's config.json as transformers writes it, through our loader: the tensors our
+// native layout reads are the ones a meta-device Florence2ForConditionalGeneration saves.
+TEST(RealShapes, Florence2BaseTensorNamesAndShapesMatchTransformers) {
+  const std::string dir = ReferenceDir() + "/shapes/florence-2-base";
+  const json ref = ReadReference(dir + "/reference.json");
+  ASSERT_FALSE(ref.is_null());
+  auto config = LoadFlorence2Config(dir);
+  ASSERT_TRUE(config.ok()) << config.status();
+  std::map<std::string, std::vector<int64_t>> ours, theirs;
+  for (const auto& [name, shape] : Florence2TensorShapes(*config)) ours[name] = shape;
+  for (const json& t : ref["tensors"]) {
+    theirs[t[0].get<std::string>()] = t[1].get<std::vector<int64_t>>();
+  }
+  for (const auto& [name, shape] : theirs) {
+    auto it = ours.find(name);
+    if (it == ours.end()) {
+      ADD_FAILURE() << "transformers saves " << name << ", our loader does not read it";
+      continue;
+    }
+    EXPECT_EQ(it->second, shape) << name;
+  }
+  int64_t count = 0;
+  for (const auto& [name, shape] : ours) {
+    EXPECT_TRUE(theirs.count(name)) << "our loader expects " << name << ", transformers has none";
+    count += std::accumulate(shape.begin(), shape.end(), int64_t{1}, std::multiplies<>());
+  }
+  EXPECT_EQ(count, ref["parameters"].get<int64_t>());
+  RecordProperty("tensors", absl::StrCat(ours.size()));
+  RecordProperty("elements", absl::StrCat(count));
 }
 
 INSTANTIATE_TEST_SUITE_P(Shapes, RealShapes, ::testing::Values("mistral-7b-v0.1", "llama-3.2-1b"),

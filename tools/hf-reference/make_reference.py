@@ -14,6 +14,7 @@ Layout of OUT (default build/hf_reference):
 Usage: make_reference.py [OUT]        (scripts/test.sh runs it before ctest)
 """
 import json
+import math
 import os
 import shutil
 import sys
@@ -215,7 +216,39 @@ REAL_SHAPES = {
 }
 
 
+def florence2_base_config():
+    """microsoft/Florence-2-base's shapes in transformers' native classes: DaViT (1,1,9,1) x
+    (128..1024), window 12, projection 768; BART 6 + 6 layers of width 768, 12 heads, FFN 3072,
+    vocabulary 51328 (the native checkpoints' size; <image> = 51289)."""
+    return transformers.Florence2Config(
+        vision_config=dict(projection_dim=768),
+        text_config=dict(vocab_size=51328, d_model=768, encoder_layers=6, decoder_layers=6,
+                         encoder_attention_heads=12, decoder_attention_heads=12,
+                         encoder_ffn_dim=3072, decoder_ffn_dim=3072, max_position_embeddings=1024),
+        image_token_id=51289)
+
+
+def make_florence2_shapes(out):
+    folder = os.path.join(out, "shapes", "florence-2-base")
+    config = florence2_base_config()
+    config.save_pretrained(folder)
+    with torch.device("meta"):
+        model = transformers.Florence2ForConditionalGeneration(config)
+    # Tied aliases (encoder/decoder embed_tokens, lm_head = language_model.shared) are one tensor,
+    # which save_pretrained writes once under its first name; the saved temporal table is a buffer.
+    seen, tensors = set(), []
+    for k, v in model.state_dict(keep_vars=True).items():
+        if id(v) not in seen:
+            seen.add(id(v))
+            tensors.append([k, list(v.shape)])
+    count = sum(math.prod(shape) for _, shape in tensors)
+    write_json(os.path.join(folder, "reference.json"),
+               {"parameters": count, "tensors": tensors, "tied": False,
+                "trainable_parameters": sum(p.numel() for p in model.parameters())})
+
+
 def make_shapes(out, vocab_dir, strings_file):
+    make_florence2_shapes(out)
     for name, make_config in REAL_SHAPES.items():
         folder = os.path.join(out, "shapes", name)
         config = make_config()
