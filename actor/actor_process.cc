@@ -94,9 +94,8 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
   agent::PolicyOptions po;
   po.normalisation = c.normalisation == "sum" ? models::ScoreNormalisation::kSum : models::ScoreNormalisation::kTokenMean;
   po.temperature = c.temperature;
-  VIPER_ASSIGN_OR_RETURN(po.device, models::ParseDevice(c.device));
+  VIPER_ASSIGN_OR_RETURN(po.device, models::ParseAvailableDevice(c.device));
   VIPER_ASSIGN_OR_RETURN(po.dtype, models::ParseDtype(c.dtype));
-  VIPER_RETURN_IF_ERROR(models::CheckDeviceAvailable(po.device));
   VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));
 
   auto channel = CreateLearnerChannel(absl::StrCat(c.learner_host, ":", c.learner_port));

@@ -88,9 +88,8 @@ int BenchFlorence(const Args& args) {
   }
   auto batches = ParseBatches(p.GetString("batches"));
   if (!batches.ok()) return Fail(batches.status());
-  auto device = models::ParseDevice(p.GetString("device"));
+  auto device = models::ParseAvailableDevice(p.GetString("device"));
   if (!device.ok()) return Fail(device.status());
-  if (absl::Status s = models::CheckDeviceAvailable(*device); !s.ok()) return Fail(s);
   auto dtype = models::ParseDtype(p.GetString("dtype"));
   if (!dtype.ok()) return Fail(dtype.status());
   if (p.GetInt("max-new-tokens") < 1 || p.GetInt("beams") < 1 || p.GetInt("repeats") < 1) {

@@ -138,12 +138,10 @@ int BenchScorer(const Args& args) {
     return Fail(
         absl::InvalidArgumentError(absl::StrCat("--dtype: ", parsed_dtype.status().message())));
   const torch::ScalarType dtype = *parsed_dtype;
-  auto parsed_device = models::ParseDevice(p.GetString("device"));
-  if (!parsed_device.ok())
-    return Fail(
-        absl::InvalidArgumentError(absl::StrCat("--device: ", parsed_device.status().message())));
-  if (absl::Status s = models::CheckDeviceAvailable(*parsed_device); !s.ok()) {
-    return Fail(absl::FailedPreconditionError(absl::StrCat("--device: ", s.message())));
+  auto parsed_device = models::ParseAvailableDevice(p.GetString("device"));
+  if (!parsed_device.ok()) {
+    return Fail(absl::Status(parsed_device.status().code(),
+                             absl::StrCat("--device: ", parsed_device.status().message())));
   }
   const torch::Device device = *parsed_device;
   int64_t params = 0;

@@ -79,9 +79,8 @@ int CaptionerServe(const Args& args) {
   // thread and hold on to freed memory; two arenas keep resident memory flat under load
   // (measured: 424 -> 554 MiB over 60 s with the default, 358-382 MiB with 2).
   mallopt(M_ARENA_MAX, 2);
-  auto device = models::ParseDevice(p.GetString("device"));
+  auto device = models::ParseAvailableDevice(p.GetString("device"));
   if (!device.ok()) return Fail(device.status());
-  if (absl::Status s = models::CheckDeviceAvailable(*device); !s.ok()) return Fail(s);
   auto cap = captioner::FlorenceCaptioner::Load(p.GetString("model"), *device);
   if (!cap.ok()) return Fail(cap.status());
   sigset_t stop;

@@ -133,9 +133,8 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
                                               : models::ScoreNormalisation::kTokenMean;
   po.temperature = c.temperature;
   po.seed = c.seed;
-  VIPER_ASSIGN_OR_RETURN(po.device, models::ParseDevice(c.device));
+  VIPER_ASSIGN_OR_RETURN(po.device, models::ParseAvailableDevice(c.device));
   VIPER_ASSIGN_OR_RETURN(po.dtype, models::ParseDtype(c.dtype));
-  VIPER_RETURN_IF_ERROR(models::CheckDeviceAvailable(po.device));
   VIPER_ASSIGN_OR_RETURN(const CollectiveBackend backend,
                          ParseCollectiveBackend(c.learner_backend));
   VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));

@@ -60,4 +60,11 @@ absl::Status CheckDeviceAvailable(const torch::Device& device) {
 #endif
 }
 
+absl::StatusOr<torch::Device> ParseAvailableDevice(const std::string& name) {
+  auto device = ParseDevice(name);
+  if (!device.ok()) return device.status();
+  if (absl::Status s = CheckDeviceAvailable(*device); !s.ok()) return s;
+  return *device;
+}
+
 }  // namespace viper::models

@@ -21,4 +21,7 @@ std::string DtypeName(torch::ScalarType dtype);
 // (VIPER_WITH_CUDA=0), no visible GPU, or an index past the last GPU.
 absl::Status CheckDeviceAvailable(const torch::Device& device);
 
+// ParseDevice, then CheckDeviceAvailable: the device a command is about to use.
+absl::StatusOr<torch::Device> ParseAvailableDevice(const std::string& name);
+
 }  // namespace viper::models
