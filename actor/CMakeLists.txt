@@ -1,10 +1,9 @@
-# --- viper_actor_client: actor side of LearnerService (no torch) ---------------------------------
-# EpisodeOutbox (batched, acknowledged episode delivery with retries) and WeightWatcher (the
-# WatchWeights stream reassembled into WeightSets).
-add_library(viper_actor_client
-  learner_client.cc
-)
-target_include_directories(viper_actor_client PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(viper_actor_client PUBLIC viper_rl_protocol viper_grpc_auth gRPC::grpc++
+# The actor: its LearnerService client (EpisodeOutbox: batched, acknowledged episode delivery with
+# retries; WeightWatcher: the weight stream reassembled into WeightSets) and the actor process
+# (policy + environments + captioning client). Links the agent and the protocol, no training code.
+add_library(viper_actor actor_process.cc learner_client.cc)
+target_include_directories(viper_actor PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(viper_actor PUBLIC viper_agent viper_protocol viper_config viper_captioner_service
+  viper_env_service viper_common_grpc viper_common_metrics gRPC::grpc++
   absl::status absl::statusor absl::synchronization absl::time Threads::Threads)
-# --- end viper_actor_client ----------------------------------------------------------------------
+viper_torch_pch(viper_actor)

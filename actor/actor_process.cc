@@ -11,15 +11,15 @@
 #include "agent/policy.h"
 #include "agent/weights.h"
 #include "captioner_service/caption_client.h"
-#include "common/metrics.h"
-#include "common/metrics_http_server.h"
+#include "common/metrics/metrics.h"
+#include "common/metrics/metrics_http_server.h"
 #include "common/random.h"
 #include "common/status_macros.h"
-#include "env/env_batch.h"
+#include "env/service/env_batch.h"
 #include "env/game.h"
 #include "grpcpp/create_channel.h"
 #include "grpcpp/security/credentials.h"
-#include "models/device.h"
+#include "models/core/device.h"
 
 namespace viper::actor {
 
@@ -60,7 +60,7 @@ class TimedChooser final : public agent::ActionChooser {
 
 }  // namespace
 
-absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o) {
+absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) {
   auto say = [&](const std::string& s) { if (o.progress) o.progress(s); };
   torch::set_num_threads(c.threads);
   const std::string actor_id = absl::StrCat("actor-", o.index);
@@ -114,16 +114,16 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
   VIPER_RETURN_IF_ERROR(agent::ApplyWeights(policy.get(), *first));
   int64_t version = first->version;
 
-  std::unique_ptr<captioner::CaptionClient> caption_client;
+  std::unique_ptr<captioner_service::CaptionClient> caption_client;
   std::unique_ptr<agent::Describer> base_describer;
   if (c.perception == "caption") {
-    captioner::CaptionClientOptions co;
+    captioner_service::CaptionClientOptions co;
     co.auth_token = c.auth_token;
     co.max_retries = 20;
     co.deadline = absl::Seconds(120);
-    caption_client = std::make_unique<captioner::CaptionClient>(
+    caption_client = std::make_unique<captioner_service::CaptionClient>(
         grpc::CreateChannel(absl::StrCat(c.captioner_host, ":", c.captioner_port), grpc::InsecureChannelCredentials()), co);
-    base_describer = agent::MakeServiceDescriber(caption_client.get(), captioner::CaptionSettings());
+    base_describer = agent::MakeServiceDescriber(caption_client.get(), captioner_service::CaptionSettings());
   } else if (c.perception == "text_oracle") {
     base_describer = agent::MakeTextOracleDescriber();
   } else {
@@ -158,7 +158,7 @@ absl::Status RunActor(const learner::RunConfig& c, const ActorProcessOptions& o)
         ++started;
         return agent::GameRef{split, static_cast<int>(rng.Uniform(games.size()))};
       },
-      [&](rl::Episode e) -> absl::Status {
+      [&](protocol::Episode e) -> absl::Status {
         ++finished;
         won += e.won;
         // Only episodes the learner can still use count towards this version's share; with

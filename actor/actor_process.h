@@ -9,7 +9,7 @@
 #include <string>
 
 #include "absl/status/status.h"
-#include "learner/run_config.h"
+#include "config/run_config.h"
 
 namespace viper::actor {
 
@@ -23,6 +23,6 @@ struct ActorProcessOptions {
   std::function<void(const std::string&)> progress;
 };
 
-absl::Status RunActor(const learner::RunConfig& config, const ActorProcessOptions& options);
+absl::Status RunActor(const config::RunConfig& config, const ActorProcessOptions& options);
 
 }  // namespace viper::actor

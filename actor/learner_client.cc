@@ -7,12 +7,12 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "common/grpc_auth.h"
+#include "common/grpc/grpc_auth.h"
 #include "grpcpp/create_channel.h"
 #include "grpcpp/security/credentials.h"
 #include "grpcpp/support/channel_arguments.h"
-#include "learner/episode_codec.h"
-#include "learner/weight_chunks.h"
+#include "protocol/episode_codec.h"
+#include "protocol/weight_chunks.h"
 
 namespace viper::actor {
 namespace {
@@ -81,7 +81,7 @@ absl::Status EpisodeOutboxOptions::Validate() const {
 
 absl::Status WeightWatcherOptions::Validate() const {
   if (!actor_id.empty()) {
-    if (absl::Status s = rl::ValidateActorId(actor_id, "actor_id"); !s.ok()) return s;
+    if (absl::Status s = protocol::ValidateActorId(actor_id, "actor_id"); !s.ok()) return s;
   }
   return retry.Validate();
 }
@@ -109,11 +109,11 @@ void EpisodeOutbox::Log(absl::string_view line) const {
   LogTo(options_.log, "episode_outbox", line);
 }
 
-absl::Status EpisodeOutbox::Push(rl::Episode episode, absl::Duration wait) {
+absl::Status EpisodeOutbox::Push(protocol::Episode episode, absl::Duration wait) {
   if (!options_status_.ok()) return options_status_;
   // The learner would reject it anyway; saying so here names the bug in the actor at once.
   if (options_.validate_on_push) {
-    if (absl::Status s = rl::ValidateEpisode(episode); !s.ok()) return s;
+    if (absl::Status s = protocol::ValidateEpisode(episode); !s.ok()) return s;
   }
   const absl::Time deadline = absl::Now() + wait;
   absl::MutexLock lock(&mu_);
@@ -181,7 +181,7 @@ void EpisodeOutbox::SenderLoop() {
   while (true) {
     // The batch is a prefix of the queue. Only this thread removes entries, and deque::push_back
     // keeps references valid, so the episodes can be serialized without holding mu_.
-    std::vector<const rl::Episode*> batch;
+    std::vector<const protocol::Episode*> batch;
     {
       absl::MutexLock lock(&mu_);
       while (!stopping_ && queue_.empty()) cv_.Wait(&mu_);
@@ -190,12 +190,12 @@ void EpisodeOutbox::SenderLoop() {
       for (size_t i = 0; i < n; ++i) batch.push_back(&queue_[i]);
     }
     v1::SubmitRequest request;
-    request.set_protocol_version(rl::kLearnerProtocolVersion);
+    request.set_protocol_version(protocol::kLearnerProtocolVersion);
     size_t bytes = 0;
     bool too_big = false;
-    for (const rl::Episode* e : batch) {
+    for (const protocol::Episode* e : batch) {
       v1::Episode* p = request.add_episodes();
-      rl::ToProto(*e, p);
+      protocol::ToProto(*e, p);
       const size_t size = p->ByteSizeLong();
       if (bytes + size > options_.max_batch_bytes) {
         request.mutable_episodes()->RemoveLast();
@@ -206,7 +206,7 @@ void EpisodeOutbox::SenderLoop() {
     }
     if (too_big) {
       absl::MutexLock lock(&mu_);
-      Log(absl::StrCat("dropping episode ", rl::EpisodeIdString(queue_.front().id),
+      Log(absl::StrCat("dropping episode ", protocol::EpisodeIdString(queue_.front().id),
                        ": larger than max_batch_bytes (", options_.max_batch_bytes, ")"));
       queue_.pop_front();
       ++counters_.rejected;
@@ -240,14 +240,14 @@ void EpisodeOutbox::SenderLoop() {
         for (size_t i = 0; matches && i < n; ++i) {
           const v1::Ack& a = response.acks(static_cast<int>(i));
           matches =
-              rl::FromProto(a.id()) == queue_[i].id && a.status() != v1::Ack::STATUS_UNSPECIFIED;
+              protocol::FromProto(a.id()) == queue_[i].id && a.status() != v1::Ack::STATUS_UNSPECIFIED;
         }
         if (matches) {
           for (size_t i = 0; i < n; ++i) {
             const v1::Ack& a = response.acks(static_cast<int>(i));
             if (a.status() == v1::Ack::REJECTED) {
               ++counters_.rejected;
-              Log(absl::StrCat("learner rejected episode ", rl::EpisodeIdString(queue_.front().id),
+              Log(absl::StrCat("learner rejected episode ", protocol::EpisodeIdString(queue_.front().id),
                                ": ", a.reason()));
             } else {
               ++counters_.acked;
@@ -274,7 +274,7 @@ void EpisodeOutbox::SenderLoop() {
           ++counters_.retries;
           continue;
         }
-        Log(absl::StrCat("dropping episode ", rl::EpisodeIdString(queue_.front().id),
+        Log(absl::StrCat("dropping episode ", protocol::EpisodeIdString(queue_.front().id),
                          ": learner refused the request: ", status.error_message()));
         queue_.pop_front();
         ++counters_.rejected;
@@ -325,7 +325,7 @@ void WeightWatcher::Log(absl::string_view line) const {
   LogTo(options_.log, "weight_watcher", line);
 }
 
-std::shared_ptr<const rl::WeightSet> WeightWatcher::Latest() const {
+std::shared_ptr<const protocol::WeightSet> WeightWatcher::Latest() const {
   return std::atomic_load(&latest_);
 }
 
@@ -334,7 +334,7 @@ int64_t WeightWatcher::latest_version() const {
   return version_;
 }
 
-absl::StatusOr<std::shared_ptr<const rl::WeightSet>> WeightWatcher::WaitForVersion(
+absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> WeightWatcher::WaitForVersion(
     int64_t version, absl::Duration timeout) {
   const absl::Time deadline = absl::Now() + timeout;
   absl::MutexLock lock(&mu_);
@@ -379,7 +379,7 @@ void WeightWatcher::StreamLoop() {
     grpc::ClientContext context;
     AttachBearerToken(&context, options_.auth_token);
     v1::WatchRequest request;
-    request.set_protocol_version(rl::kLearnerProtocolVersion);
+    request.set_protocol_version(protocol::kLearnerProtocolVersion);
     request.set_actor_id(options_.actor_id);
     {
       absl::MutexLock lock(&mu_);
@@ -391,12 +391,12 @@ void WeightWatcher::StreamLoop() {
     }
     std::unique_ptr<grpc::ClientReader<v1::WeightsChunk>> reader =
         stub_->WatchWeights(&context, request);
-    rl::WeightSetAssembler assembler;
+    protocol::WeightSetAssembler assembler;
     bool received = false;
     std::string problem;
     v1::WeightsChunk chunk;
     while (reader->Read(&chunk)) {
-      absl::StatusOr<std::optional<rl::WeightSet>> done = assembler.Add(std::move(chunk));
+      absl::StatusOr<std::optional<protocol::WeightSet>> done = assembler.Add(std::move(chunk));
       chunk.Clear();
       if (!done.ok()) {
         problem = std::string(done.status().message());
@@ -411,11 +411,11 @@ void WeightWatcher::StreamLoop() {
         break;
       }
       if (!done->has_value()) continue;
-      auto set = std::make_shared<const rl::WeightSet>(std::move(**done));
+      auto set = std::make_shared<const protocol::WeightSet>(std::move(**done));
       absl::MutexLock lock(&mu_);
       if (set->version > version_) {
         version_ = set->version;
-        std::atomic_store(&latest_, std::shared_ptr<const rl::WeightSet>(std::move(set)));
+        std::atomic_store(&latest_, std::shared_ptr<const protocol::WeightSet>(std::move(set)));
         ++counters_.versions;
         received = true;
         cv_.SignalAll();

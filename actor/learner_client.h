@@ -30,7 +30,7 @@
 #include "absl/time/time.h"
 #include "grpcpp/channel.h"
 #include "grpcpp/client_context.h"
-#include "learner/episode.h"
+#include "protocol/episode.h"
 #include "proto/learner.grpc.pb.h"
 
 namespace viper::actor {
@@ -61,7 +61,7 @@ struct EpisodeOutboxOptions {
   // episode larger than this is dropped as rejected (the learner would refuse it anyway).
   size_t max_batch_bytes = 16 << 20;
   absl::Duration call_deadline = absl::Seconds(10);
-  // Push checks rl::ValidateEpisode (off only in tests of the learner's REJECTED path).
+  // Push checks protocol::ValidateEpisode (off only in tests of the learner's REJECTED path).
   bool validate_on_push = true;
   RetryOptions retry;
   // One line per notable event (rejected episode, call failures). Empty: stderr.
@@ -89,12 +89,12 @@ class EpisodeOutbox {
   EpisodeOutbox(const EpisodeOutbox&) = delete;
   EpisodeOutbox& operator=(const EpisodeOutbox&) = delete;
 
-  // Queues `episode`. INVALID_ARGUMENT (not queued) when it fails rl::ValidateEpisode, which the
+  // Queues `episode`. INVALID_ARGUMENT (not queued) when it fails protocol::ValidateEpisode, which the
   // learner would reject it for. When max_episodes are unacknowledged, waits up to `wait` for room
   // (the learner acknowledging older ones) and then returns RESOURCE_EXHAUSTED without queueing it;
   // the default, no wait, lets the acting loop decide whether to stall or drop. FAILED_PRECONDITION
   // after Stop().
-  absl::Status Push(rl::Episode episode, absl::Duration wait = absl::ZeroDuration());
+  absl::Status Push(protocol::Episode episode, absl::Duration wait = absl::ZeroDuration());
 
   // Waits until every episode pushed so far is acknowledged or dropped; DEADLINE_EXCEEDED (with
   // the number still queued) after `timeout`.
@@ -120,7 +120,7 @@ class EpisodeOutbox {
   mutable absl::Mutex mu_;
   absl::CondVar cv_;  // queue changed, or stopping
   // Oldest first; the sender's batch is always a prefix, removed once its acks arrive.
-  std::deque<rl::Episode> queue_ ABSL_GUARDED_BY(mu_);
+  std::deque<protocol::Episode> queue_ ABSL_GUARDED_BY(mu_);
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   grpc::ClientContext* in_flight_ ABSL_GUARDED_BY(mu_) = nullptr;
   OutboxCounters counters_ ABSL_GUARDED_BY(mu_);
@@ -157,12 +157,12 @@ class WeightWatcher {
 
   // The newest complete version received; null until the first. Lock-free (atomic load), so the
   // acting loop may call it every step.
-  std::shared_ptr<const rl::WeightSet> Latest() const;
+  std::shared_ptr<const protocol::WeightSet> Latest() const;
   int64_t latest_version() const;  // -1 until the first, or options.have_version
 
   // Latest() once its version is >= `version`; DEADLINE_EXCEEDED after `timeout`, CANCELLED after
   // Stop().
-  absl::StatusOr<std::shared_ptr<const rl::WeightSet>> WaitForVersion(int64_t version,
+  absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> WaitForVersion(int64_t version,
                                                                       absl::Duration timeout);
 
   void Stop();  // cancels the stream and ends the thread; idempotent
@@ -176,7 +176,7 @@ class WeightWatcher {
   std::unique_ptr<learner::v1::LearnerService::Stub> stub_;
   const WeightWatcherOptions options_;
 
-  std::shared_ptr<const rl::WeightSet> latest_;  // std::atomic_load / std::atomic_store only
+  std::shared_ptr<const protocol::WeightSet> latest_;  // std::atomic_load / std::atomic_store only
 
   mutable absl::Mutex mu_;
   absl::CondVar cv_;  // new version, or stopping

@@ -11,6 +11,6 @@ add_library(viper_agent
   weights.cc
 )
 target_include_directories(viper_agent PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(viper_agent PUBLIC viper_models viper_tokenizers viper_env viper_env_service
+target_link_libraries(viper_agent PUBLIC viper_models viper_protocol viper_env viper_env_service
   viper_captioner_service viper_common nlohmann_json::nlohmann_json)
-target_precompile_headers(viper_agent PRIVATE <torch/torch.h>)
+viper_torch_pch(viper_agent)

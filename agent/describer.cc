@@ -5,22 +5,22 @@
 
 namespace viper::agent {
 
-absl::StatusOr<captioner::Image> FrameImage(const env::EnvObservation& o) {
+absl::StatusOr<captioner_service::Image> FrameImage(const env::EnvObservation& o) {
   if (!o.frame.has_value()) {
     return absl::FailedPreconditionError(absl::StrCat("slot ", o.slot, " has no frame: rendering is off"));
   }
-  return captioner::Image{o.frame->width, o.frame->height, o.frame->rgb};
+  return captioner_service::Image{o.frame->width, o.frame->height, o.frame->rgb};
 }
 
 namespace {
 
 class FrameCaptionDescriber : public Describer {
  public:
-  using CaptionFn = std::function<absl::StatusOr<std::vector<std::string>>(const std::vector<captioner::Image>&)>;
+  using CaptionFn = std::function<absl::StatusOr<std::vector<std::string>>(const std::vector<captioner_service::Image>&)>;
   FrameCaptionDescriber(std::string name, CaptionFn fn) : name_(std::move(name)), fn_(std::move(fn)) {}
 
   absl::StatusOr<std::vector<std::string>> Describe(const std::vector<const env::EnvObservation*>& obs) override {
-    std::vector<captioner::Image> images;
+    std::vector<captioner_service::Image> images;
     images.reserve(obs.size());
     for (const auto* o : obs) {
       VIPER_ASSIGN_OR_RETURN(auto image, FrameImage(*o));
@@ -62,19 +62,19 @@ class TextDescriber : public Describer {
 
 }  // namespace
 
-std::unique_ptr<Describer> MakeCaptionerDescriber(captioner::Captioner* c, captioner::CaptionSettings settings) {
+std::unique_ptr<Describer> MakeCaptionerDescriber(captioner_service::Captioner* c, captioner_service::CaptionSettings settings) {
   return std::make_unique<FrameCaptionDescriber>(
-      "captioner", [c, settings](const std::vector<captioner::Image>& images) {
-        std::vector<const captioner::Image*> ptrs;
+      "captioner", [c, settings](const std::vector<captioner_service::Image>& images) {
+        std::vector<const captioner_service::Image*> ptrs;
         for (const auto& i : images) ptrs.push_back(&i);
         return c->Caption(ptrs, settings);
       });
 }
 
-std::unique_ptr<Describer> MakeServiceDescriber(captioner::CaptionClient* client, captioner::CaptionSettings settings) {
+std::unique_ptr<Describer> MakeServiceDescriber(captioner_service::CaptionClient* client, captioner_service::CaptionSettings settings) {
   return std::make_unique<FrameCaptionDescriber>(
       "caption_service",
-      [client, settings](const std::vector<captioner::Image>& images) -> absl::StatusOr<std::vector<std::string>> {
+      [client, settings](const std::vector<captioner_service::Image>& images) -> absl::StatusOr<std::vector<std::string>> {
         VIPER_ASSIGN_OR_RETURN(auto results, client->Caption(images, settings));
         std::vector<std::string> out;
         for (auto& r : results) out.push_back(std::move(r.text));

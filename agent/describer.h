@@ -24,14 +24,14 @@ class Describer {
 };
 
 // Not owning; the captioner must outlive the describer.
-std::unique_ptr<Describer> MakeCaptionerDescriber(captioner::Captioner* captioner, captioner::CaptionSettings settings);
-std::unique_ptr<Describer> MakeServiceDescriber(captioner::CaptionClient* client, captioner::CaptionSettings settings);
+std::unique_ptr<Describer> MakeCaptionerDescriber(captioner_service::Captioner* captioner, captioner_service::CaptionSettings settings);
+std::unique_ptr<Describer> MakeServiceDescriber(captioner_service::CaptionClient* client, captioner_service::CaptionSettings settings);
 // The environment's text observation (welcome text after a reset, feedback after a step).
 std::unique_ptr<Describer> MakeTextOracleDescriber();
 // The renderer's ground-truth description of the frame (a perfect captioner).
 std::unique_ptr<Describer> MakeGroundTruthDescriber();
 
 // Frame of an observation as the captioner takes it (copies the bytes).
-absl::StatusOr<captioner::Image> FrameImage(const env::EnvObservation& observation);
+absl::StatusOr<captioner_service::Image> FrameImage(const env::EnvObservation& observation);
 
 }  // namespace viper::agent

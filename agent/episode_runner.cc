@@ -70,7 +70,7 @@ absl::Status EpisodeRunner::StartEpisode(int slot, const GameRef& game) {
   s.active = true;
   s.obs = std::move(obs[0]);
   s.history.clear();
-  s.episode = rl::Episode();
+  s.episode = protocol::Episode();
   s.episode.id = {options_.actor_id, options_.incarnation, next_seq_++};
   s.episode.policy_version = policy_version_;
   s.episode.task_type = s.obs.task_type;
@@ -106,7 +106,7 @@ absl::Status EpisodeRunner::Run(const NextGame& next, const OnEpisode& on_episod
     std::vector<env::EnvStepItem> steps;
     for (size_t j = 0; j < active.size(); ++j) {
       Slot& s = slots_[active[j]];
-      rl::StepRecord r;
+      protocol::StepRecord r;
       r.goal = decisions[j].goal;
       r.description = std::move(decisions[j].description);
       r.past_actions = std::move(decisions[j].past_actions);
@@ -123,7 +123,7 @@ absl::Status EpisodeRunner::Run(const NextGame& next, const OnEpisode& on_episod
     for (size_t j = 0; j < active.size(); ++j) {
       Slot& s = slots_[active[j]];
       s.obs = std::move(results[j]);
-      rl::StepRecord& r = s.episode.steps.back();
+      protocol::StepRecord& r = s.episode.steps.back();
       r.reward = static_cast<float>(s.obs.reward);
       r.done = s.obs.done;
       if (!s.obs.done) continue;

@@ -14,12 +14,12 @@
 #include "agent/policy.h"
 #include "common/random.h"
 #include "env/env_observation.h"
-#include "learner/episode.h"
+#include "protocol/episode.h"
 
 namespace viper::agent {
 
 // The decision a recorded step was scored on (what BC and PPO re-score).
-inline Decision DecisionOf(const rl::StepRecord& s) { return {s.goal, s.description, s.past_actions, s.candidates}; }
+inline Decision DecisionOf(const protocol::StepRecord& s) { return {s.goal, s.description, s.past_actions, s.candidates}; }
 
 struct Choice {
   int index = 0;
@@ -74,7 +74,7 @@ class EpisodeRunner {
   EpisodeRunner(env::BatchedEnv* envs, Describer* describer, ActionChooser* chooser, RunnerOptions options);
 
   using NextGame = std::function<std::optional<GameRef>()>;
-  using OnEpisode = std::function<absl::Status(rl::Episode)>;
+  using OnEpisode = std::function<absl::Status(protocol::Episode)>;
   // Plays games from `next` until it returns nullopt and every slot has finished, or until
   // `between_steps` returns false. `between_steps` (may be empty) runs before every batched
   // decision: the place to swap in new weights. An error of any callback ends the run.
@@ -90,7 +90,7 @@ class EpisodeRunner {
   struct Slot {
     bool active = false;
     env::EnvObservation obs;
-    rl::Episode episode;
+    protocol::Episode episode;
     std::vector<std::string> history;
   };
   absl::Status StartEpisode(int slot, const GameRef& game);

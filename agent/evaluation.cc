@@ -6,7 +6,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "common/status_macros.h"
-#include "env/env_batch.h"
+#include "env/service/env_batch.h"
 #include "env/household_env.h"
 #include "env/rollout.h"
 
@@ -104,7 +104,7 @@ absl::StatusOr<SuccessTable> Evaluate(const EvaluationOptions& options, Describe
         if (next >= games) return std::nullopt;
         return GameRef{options.split, next++};
       },
-      [&](rl::Episode e) {
+      [&](protocol::Episode e) {
         table.Add(e.task_type, e.won, static_cast<int>(e.steps.size()));
         if (options.progress && table.episodes() % 20 == 0) {
           options.progress(absl::StrFormat("eval %s: %d/%d episodes, success so far %.2f", env::SplitName(options.split),

@@ -8,7 +8,7 @@
 #include "absl/strings/str_join.h"
 #include "agent/prompt.h"
 #include "common/status_macros.h"
-#include "models/peft_adapter.h"
+#include "models/lm/peft_adapter.h"
 
 namespace viper::agent {
 

@@ -11,11 +11,11 @@
 #include <torch/torch.h>
 
 #include "absl/status/statusor.h"
-#include "models/action_scorer.h"
-#include "models/llama.h"
-#include "models/lora.h"
-#include "models/tokenizer.h"
-#include "models/value_head.h"
+#include "models/lm/action_scorer.h"
+#include "models/lm/llama.h"
+#include "models/lm/lora.h"
+#include "models/tokenizers/tokenizer.h"
+#include "models/lm/value_head.h"
 
 namespace viper::agent {
 

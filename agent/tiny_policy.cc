@@ -12,9 +12,9 @@
 #include "env/household_env.h"
 #include "env/renderer.h"
 #include "env/rollout.h"
-#include "models/hf_config.h"
-#include "models/llama.h"
-#include "models/wordlevel_builder.h"
+#include "models/formats/hf_config.h"
+#include "models/lm/llama.h"
+#include "models/tokenizers/wordlevel_builder.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::agent {

@@ -7,12 +7,12 @@
 
 namespace viper::agent {
 
-rl::WeightSet ExportWeights(const Policy& policy, int64_t version) {
-  rl::WeightSet set;
+protocol::WeightSet ExportWeights(const Policy& policy, int64_t version) {
+  protocol::WeightSet set;
   set.version = version;
   for (const auto& [name, t] : policy.NamedTrainable()) {
     auto c = t.detach().to(torch::kCPU, torch::kFloat32).contiguous();
-    rl::WeightTensor w;
+    protocol::WeightTensor w;
     w.name = name;
     w.dtype = "F32";
     w.shape = c.sizes().vec();
@@ -22,9 +22,9 @@ rl::WeightSet ExportWeights(const Policy& policy, int64_t version) {
   return set;
 }
 
-absl::Status ApplyWeights(Policy* policy, const rl::WeightSet& weights) {
+absl::Status ApplyWeights(Policy* policy, const protocol::WeightSet& weights) {
   std::vector<std::pair<std::string, torch::Tensor>> tensors;
-  for (const rl::WeightTensor& w : weights.tensors) {
+  for (const protocol::WeightTensor& w : weights.tensors) {
     if (w.dtype != "F32") return absl::InvalidArgumentError(absl::StrCat("weights: tensor ", w.name, " is ", w.dtype, ", expected F32"));
     int64_t n = 1;
     for (int64_t d : w.shape) n *= d;

@@ -5,12 +5,12 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "common/grpc_auth.h"
+#include "common/grpc/grpc_auth.h"
 #include "grpcpp/create_channel.h"
 #include "grpcpp/security/credentials.h"
 #include "grpcpp/support/channel_arguments.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 
 absl::Status CaptionClientOptions::Validate() const {
   if (deadline <= absl::ZeroDuration()) {
@@ -147,4 +147,4 @@ absl::StatusOr<v1::HealthResponse> CaptionClient::Health() {
   return response;
 }
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

@@ -20,7 +20,10 @@
 #include "grpcpp/support/status.h"
 #include "proto/captioner.grpc.pb.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
+
+// The wire messages (package viper.captioner.v1).
+namespace v1 = ::viper::captioner::v1;
 
 struct CaptionClientOptions {
   std::string auth_token;  // non-empty: sent as "authorization: Bearer <token>"
@@ -85,4 +88,4 @@ absl::Status FromGrpcStatus(const grpc::Status& status);
 std::shared_ptr<grpc::Channel> CreateCaptionChannel(const std::string& target,
                                                     int max_send_message_bytes = 64 << 20);
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

@@ -10,14 +10,14 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
-#include "common/grpc_auth.h"
+#include "common/grpc/grpc_auth.h"
 #include "common/hash.h"
 #include "common/status_macros.h"
 #include "grpcpp/resource_quota.h"
 #include "grpcpp/security/server_credentials.h"
 #include "grpcpp/server_builder.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 namespace {
 
 // While a caller waits for its batch, it looks this often whether its client went away.
@@ -682,4 +682,4 @@ absl::StatusOr<std::unique_ptr<CaptionServer>> StartCaptionServer(
   return CaptionServer::Start(options, std::move(captioner));
 }
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

@@ -29,12 +29,15 @@
 #include "absl/time/time.h"
 #include "captioner_service/captioner.h"
 #include "captioner_service/image_input.h"
-#include "common/metrics.h"
-#include "common/metrics_http_server.h"
+#include "common/metrics/metrics.h"
+#include "common/metrics/metrics_http_server.h"
 #include "grpcpp/server.h"
 #include "proto/captioner.grpc.pb.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
+
+// The wire messages (package viper.captioner.v1).
+namespace v1 = ::viper::captioner::v1;
 
 inline constexpr uint32_t kCaptionProtocolVersion = 1;
 inline constexpr size_t kMaxTaskBytes = 128;
@@ -264,4 +267,4 @@ class CaptionServer {
 absl::StatusOr<std::unique_ptr<CaptionServer>> StartCaptionServer(
     const CaptionServerOptions& options, std::shared_ptr<Captioner> captioner);
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

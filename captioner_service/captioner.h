@@ -8,7 +8,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 
 struct Image {
   int width = 0;
@@ -40,4 +40,4 @@ class Captioner {
   virtual std::string model_id() const = 0;
 };
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

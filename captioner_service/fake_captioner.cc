@@ -6,7 +6,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 
 FakeCaptioner::FakeCaptioner(FakeCaptionerOptions options) : options_(std::move(options)) {}
 
@@ -110,4 +110,4 @@ int64_t FakeCaptioner::images_prepared() const {
   return images_prepared_;
 }
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

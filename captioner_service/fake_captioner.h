@@ -15,7 +15,7 @@
 #include "absl/time/time.h"
 #include "captioner_service/captioner.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 
 struct FakeCaptionerOptions {
   absl::Duration latency_per_batch = absl::ZeroDuration();
@@ -75,4 +75,4 @@ class FakeCaptioner final : public Captioner {
   int largest_batch_ ABSL_GUARDED_BY(mu_) = 0;
 };
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

@@ -8,7 +8,7 @@
 #include "opencv2/core.hpp"
 #include "opencv2/imgcodecs.hpp"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 namespace {
 
 uint32_t BigEndian32(absl::string_view b, size_t at) {
@@ -162,4 +162,4 @@ absl::StatusOr<Image> DecodeImage(const v1::Image& image, const ImageLimits& lim
   return absl::InvalidArgumentError(absl::StrCat(field, " has neither encoded nor raw set"));
 }
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

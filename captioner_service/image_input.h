@@ -1,4 +1,4 @@
-// Turns a wire image (encoded PNG/JPEG or raw RGB) into a validated captioner::Image. Encoded
+// Turns a wire image (encoded PNG/JPEG or raw RGB) into a validated captioner_service::Image. Encoded
 // images have their dimensions read from the file header and checked before decoding, so a small
 // file that claims to be huge cannot make the server allocate gigabytes.
 #pragma once
@@ -10,7 +10,10 @@
 #include "captioner_service/captioner.h"
 #include "proto/captioner.pb.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
+
+// The wire messages (package viper.captioner.v1).
+namespace v1 = ::viper::captioner::v1;
 
 struct ImageLimits {
   int max_width = 2048;
@@ -37,4 +40,4 @@ absl::StatusOr<Image> DecodeEncodedImage(absl::string_view bytes, const ImageLim
 absl::StatusOr<Image> DecodeImage(const v1::Image& image, const ImageLimits& limits,
                                   absl::string_view field);
 
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

@@ -9,7 +9,7 @@
 #include "agent/evaluation.h"
 #include "agent/policy.h"
 #include "agent/tiny_policy.h"
-#include "captioner_service/florence_captioner.h"
+#include "captioner_service/florence/florence_captioner.h"
 #include "cli/commands.h"
 #include "common/status_macros.h"
 #include "learner/bc_trainer.h"
@@ -29,7 +29,7 @@ void AddPerceptionFlags(ArgParser& p) {
 
 // The describer for --perception; `captioner` keeps the loaded model alive.
 absl::StatusOr<std::unique_ptr<agent::Describer>> DescriberFromFlags(
-    const ArgParser& p, std::unique_ptr<captioner::FlorenceCaptioner>* captioner) {
+    const ArgParser& p, std::unique_ptr<captioner_service::FlorenceCaptioner>* captioner) {
   VIPER_ASSIGN_OR_RETURN(learner::Perception perception,
                          learner::ParsePerception(p.GetString("perception")));
   switch (perception) {
@@ -40,8 +40,8 @@ absl::StatusOr<std::unique_ptr<agent::Describer>> DescriberFromFlags(
     case learner::Perception::kCaption:
       break;
   }
-  VIPER_ASSIGN_OR_RETURN(*captioner, captioner::FlorenceCaptioner::Load(p.GetString("captioner")));
-  return agent::MakeCaptionerDescriber(captioner->get(), captioner::CaptionSettings());
+  VIPER_ASSIGN_OR_RETURN(*captioner, captioner_service::FlorenceCaptioner::Load(p.GetString("captioner")));
+  return agent::MakeCaptionerDescriber(captioner->get(), captioner_service::CaptionSettings());
 }
 
 void Print(const std::string& line) { std::cout << line << std::endl; }
@@ -132,7 +132,7 @@ int LearnerBc(const Args& args) {
         absl::InvalidArgumentError("--lm-weight must be a finite number >= 0 (or -1 for auto)"));
   if (auto s = learner::ValidateBcOptions(o); !s.ok()) return Fail(s);
 
-  std::unique_ptr<captioner::FlorenceCaptioner> cap;
+  std::unique_ptr<captioner_service::FlorenceCaptioner> cap;
   auto describer = DescriberFromFlags(p, &cap);
   if (!describer.ok()) return Fail(describer.status());
   auto policy = agent::Policy::Load(p.GetString("policy"), "");
@@ -231,7 +231,7 @@ int Eval(const Args& args) {
       table = agent::Evaluate(eo, describer.get(), &chooser);
     } else if (agent_name == "policy" || agent_name == "oracle") {
       if (auto s = need_policy(); !s.ok()) return Fail(s);
-      std::unique_ptr<captioner::FlorenceCaptioner> cap;
+      std::unique_ptr<captioner_service::FlorenceCaptioner> cap;
       absl::StatusOr<std::unique_ptr<agent::Describer>> describer =
           agent_name == "oracle"
               ? absl::StatusOr<std::unique_ptr<agent::Describer>>(agent::MakeTextOracleDescriber())

@@ -7,9 +7,9 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
-#include "captioner_service/caption_dataset.h"
-#include "captioner_service/captioner_trainer.h"
-#include "captioner_service/florence_captioner.h"
+#include "captioner_service/training/caption_dataset.h"
+#include "captioner_service/training/captioner_trainer.h"
+#include "captioner_service/florence/florence_captioner.h"
 #include "cli/commands.h"
 #include "nlohmann/json.hpp"
 #include "opencv2/imgcodecs.hpp"
@@ -27,8 +27,8 @@ void AddCaptionFlags(ArgParser& p) {
   p.AddDouble("repetition-penalty", 1.08, "HF repetition penalty");
   p.AddInt("no-repeat-ngram", 3, "ban repeated n-grams of this size (0 = off)");
 }
-captioner::CaptionSettings SettingsFromFlags(const ArgParser& p) {
-  captioner::CaptionSettings s;
+captioner_service::CaptionSettings SettingsFromFlags(const ArgParser& p) {
+  captioner_service::CaptionSettings s;
   s.task = p.GetString("task");
   s.max_new_tokens = static_cast<int>(p.GetInt("max-new-tokens"));
   s.num_beams = static_cast<int>(p.GetInt("beams"));
@@ -41,7 +41,7 @@ captioner::CaptionSettings SettingsFromFlags(const ArgParser& p) {
 int CaptionerTrain(const Args& args) {
   ArgParser p("captioner train", "Trains the embedded tiny Florence-2 captioner on household-environment frames "
                                  "and their ground-truth descriptions; writes a Hugging Face folder.");
-  const captioner::CaptionerTrainOptions d;  // the flags' defaults are the options' defaults
+  const captioner_service::CaptionerTrainOptions d;  // the flags' defaults are the options' defaults
   p.AddString("out", "runs/captioner", "output model folder");
   p.AddDouble("minutes", d.minutes, "optimisation time budget");
   p.AddInt("games", d.max_games, "train-split games to collect frames from");
@@ -69,7 +69,7 @@ int CaptionerTrain(const Args& args) {
   p.AddInt("max-steps", d.max_steps, "stop after this many steps (the schedule then follows steps)");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  captioner::CaptionerTrainOptions o;
+  captioner_service::CaptionerTrainOptions o;
   o.out_dir = p.GetString("out");
   o.minutes = p.GetDouble("minutes");
   o.max_games = static_cast<int>(p.GetInt("games"));
@@ -123,7 +123,7 @@ int CaptionerTrain(const Args& args) {
   // with 2,000 games).
   mallopt(M_MMAP_THRESHOLD, 64 << 20);
   mallopt(M_TRIM_THRESHOLD, 256 << 20);
-  if (absl::Status s = captioner::TrainTinyCaptioner(o); !s.ok()) return Fail(s);
+  if (absl::Status s = captioner_service::TrainTinyCaptioner(o); !s.ok()) return Fail(s);
   return 0;
 }
 
@@ -143,22 +143,22 @@ int CaptionerEval(const Args& args) {
   if (!ParseOrExit(p, args, &code)) return code;
   auto split = env::ParseSplit(p.GetString("split"));
   if (!split.ok()) return Fail(split.status());
-  auto cap = captioner::FlorenceCaptioner::Load(p.GetString("model"));
+  auto cap = captioner_service::FlorenceCaptioner::Load(p.GetString("model"));
   if (!cap.ok()) return Fail(cap.status());
-  captioner::FrameCollectionOptions fo;
+  captioner_service::FrameCollectionOptions fo;
   fo.split = *split;
   fo.max_games = static_cast<int>(p.GetInt("games"));
   fo.max_frames = static_cast<size_t>(p.GetInt("max-frames"));
-  auto frames = captioner::CollectFrames(fo);
+  auto frames = captioner_service::CollectFrames(fo);
   if (!frames.ok()) return Fail(frames.status());
   const auto settings = SettingsFromFlags(p);
-  captioner::MentionScore score;
+  captioner_service::MentionScore score;
   int exact = 0;
   json examples = json::array();
   const auto start = std::chrono::steady_clock::now();
   const size_t batch = std::max<int64_t>(1, p.GetInt("batch"));
   for (size_t i = 0; i < frames->size(); i += batch) {
-    std::vector<const captioner::Image*> imgs;
+    std::vector<const captioner_service::Image*> imgs;
     for (size_t j = i; j < std::min(frames->size(), i + batch); ++j) imgs.push_back(&(*frames)[j].image);
     auto caps = (*cap)->Caption(imgs, settings);
     if (!caps.ok()) return Fail(caps.status());
@@ -167,7 +167,7 @@ int CaptionerEval(const Args& args) {
     }
     for (size_t j = 0; j < caps->size(); ++j) {
       const auto& ex = (*frames)[i + j];
-      score.Add(ex.visible_objects, captioner::MentionedObjects((*caps)[j]));
+      score.Add(ex.visible_objects, captioner_service::MentionedObjects((*caps)[j]));
       exact += (*caps)[j] == ex.description;
       if (static_cast<int64_t>(examples.size()) < p.GetInt("examples")) {
         examples.push_back({{"caption", (*caps)[j]}, {"truth", ex.description}});
@@ -192,7 +192,7 @@ int Caption(const Args& args) {
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   if (p.positional().empty()) return Fail(absl::InvalidArgumentError("caption: give one or more image files"));
-  std::vector<captioner::Image> images;
+  std::vector<captioner_service::Image> images;
   for (const auto& path : p.positional()) {
     cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
     if (bgr.empty()) return Fail(absl::InvalidArgumentError(absl::StrCat("cannot read image ", path)));
@@ -200,9 +200,9 @@ int Caption(const Args& args) {
     cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
     images.push_back({rgb.cols, rgb.rows, std::string(reinterpret_cast<const char*>(rgb.data), rgb.total() * 3)});
   }
-  auto cap = captioner::FlorenceCaptioner::Load(p.GetString("model"));
+  auto cap = captioner_service::FlorenceCaptioner::Load(p.GetString("model"));
   if (!cap.ok()) return Fail(cap.status());
-  std::vector<const captioner::Image*> ptrs;
+  std::vector<const captioner_service::Image*> ptrs;
   for (const auto& i : images) ptrs.push_back(&i);
   auto caps = (*cap)->Caption(ptrs, SettingsFromFlags(p));
   if (!caps.ok()) return Fail(caps.status());
@@ -219,16 +219,16 @@ int CaptionerProbe(const Args& args) {
   p.AddString("model", "runs/captioner", "model folder");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  auto cap = captioner::FlorenceCaptioner::Load(p.GetString("model"));
+  auto cap = captioner_service::FlorenceCaptioner::Load(p.GetString("model"));
   if (!cap.ok()) return Fail(cap.status());
-  captioner::FrameCollectionOptions fo;
+  captioner_service::FrameCollectionOptions fo;
   fo.split = env::Split::kValidUnseen;
   fo.max_games = 10;
   fo.max_frames = 16;
-  auto frames = captioner::CollectFrames(fo);
-  std::vector<const captioner::Image*> imgs;
+  auto frames = captioner_service::CollectFrames(fo);
+  std::vector<const captioner_service::Image*> imgs;
   for (auto& f : *frames) imgs.push_back(&f.image);
-  auto px = captioner::PreprocessImages(imgs, (*cap)->processor());
+  auto px = captioner_service::PreprocessImages(imgs, (*cap)->processor());
   torch::NoGradGuard ng;
   std::vector<models::DaViTFeatures> stages;
   auto tokens = (*cap)->model().EncodeImage(*px, &stages);

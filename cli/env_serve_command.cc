@@ -10,7 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/strip.h"
 #include "cli/commands.h"
-#include "env/env_service.h"
+#include "env/service/env_service.h"
 
 namespace viper::cli {
 namespace {

@@ -9,10 +9,10 @@
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "agent/policy.h"
-#include "captioner_service/florence_captioner.h"
+#include "captioner_service/florence/florence_captioner.h"
 #include "cli/commands.h"
 #include "explain/explainer.h"
-#include "explain/report.h"
+#include "explain/report/report.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::cli {
@@ -73,7 +73,7 @@ int Explain(const Args& args) {
 
   auto policy = agent::LoadPolicyCheckpoint(p.GetString("checkpoint"), p.GetString("base"));
   if (!policy.ok()) return Fail(policy.status());
-  auto cap = captioner::FlorenceCaptioner::Load(p.GetString("captioner"));
+  auto cap = captioner_service::FlorenceCaptioner::Load(p.GetString("captioner"));
   if (!cap.ok()) return Fail(cap.status());
 
   explain::ExplainOptions o;

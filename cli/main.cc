@@ -4,6 +4,7 @@
 #include <string>
 #include <vector>
 
+#include "bench/bench_commands.h"
 #include "cli/commands.h"
 
 namespace {
@@ -22,25 +23,25 @@ const std::vector<Subcommand>& Subcommands() {
       {{"env", "serve"}, "serve environments over gRPC (EnvService)", EnvServe},
       {{"env", "contact-sheet"}, "write a contact sheet of rendered frames", EnvContactSheet},
       {{"expert"}, "play the rule-based expert; optionally write demonstrations", Expert},
-      {{"bench", "env"}, "environment steps/s and frames/s", BenchEnv},
-      {{"bench", "scorer"}, "shared-prefix vs naive action scoring: time per step, ratio, tokens/s, RSS", BenchScorer},
-      {{"bench", "florence"}, "captions/s of a random Florence-2 of a published shape by batch size", BenchFlorence},
+      {{"bench", "env"}, "environment steps/s and frames/s", bench::BenchEnv},
+      {{"bench", "scorer"}, "shared-prefix vs naive action scoring: time per step, ratio, tokens/s, RSS", bench::BenchScorer},
+      {{"bench", "florence"}, "captions/s of a random Florence-2 of a published shape by batch size", bench::BenchFlorence},
       {{"captioner", "train"}, "train the embedded tiny Florence-2 captioner on household frames", CaptionerTrain},
       {{"captioner", "eval"}, "object-mention precision/recall of a captioner on a split", CaptionerEval},
       {{"captioner", "serve"}, "serve a captioner over gRPC (batching, cache, /metrics)", CaptionerServe},
       {{"caption"}, "print captions for image files", Caption},
       {{"captioner", "probe"}, "diagnostic: spread of image features across frames", CaptionerProbe},
-      {{"bench", "captioner"}, "captions/s in-process (batch 1 vs 16) and through the service; cache-hit latency", BenchCaptioner},
+      {{"bench", "captioner"}, "captions/s in-process (batch 1 vs 16) and through the service; cache-hit latency", bench::BenchCaptioner},
       {{"policy", "init"}, "create the embedded tiny policy (Llama architecture, WordLevel tokenizer)", PolicyInit},
       {{"learner", "bc"}, "behavioural cloning on expert demonstrations, best valid_seen epoch kept", LearnerBc},
       {{"learner", "ppo"}, "one PPO learner rank (serves LearnerService on rank 0; resumes by itself)", LearnerPpo},
       {{"learner", "audit"}, "check a run's episode ledger: every acknowledged episode used at most once", LearnerAudit},
       {{"actor"}, "one actor process (envs + captions + local policy + episode outbox)", Actor},
       {{"cluster"}, "run captioner, learner ranks and actors as local processes", Cluster},
-      {{"bench", "system"}, "cluster env steps/s with 1/2/4 actors; Mistral-7B-sized LoRA broadcast to 8 actors", BenchSystem},
+      {{"bench", "system"}, "cluster env steps/s with 1/2/4 actors; Mistral-7B-sized LoRA broadcast to 8 actors", bench::BenchSystem},
       {{"eval"}, "success per task type (the paper's Table 1) for a checkpoint and baselines", Eval},
       {{"explain"}, "integrated-gradients explanations of an episode (HTML report) or --eval localisation scores", Explain},
-      {{"bench", "captioner-load"}, "concurrent clients against a CaptionerService: statuses, latency, RSS", CaptionLoadTest},
+      {{"bench", "captioner-load"}, "concurrent clients against a CaptionerService: statuses, latency, RSS", bench::CaptionLoadTest},
   };
   return *kCommands;
 }

@@ -1,3 +1,5 @@
+# Shared vocabulary of every module (namespace viper): flags, file I/O, hashing, a parallel runner,
+# process statistics, Status macros. Its subfolders: metrics/ (Prometheus) and grpc/ (auth).
 add_library(viper_common
   cli_args.cc
   file_io.cc
@@ -10,5 +12,5 @@ target_link_libraries(viper_common PUBLIC
   absl::status absl::statusor absl::strings absl::str_format absl::synchronization
   absl::flat_hash_map absl::time
   OpenSSL::Crypto Threads::Threads)
-include(metrics.cmake OPTIONAL)
-include(grpc_auth.cmake)
+add_subdirectory(metrics)
+add_subdirectory(grpc)

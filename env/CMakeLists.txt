@@ -19,11 +19,4 @@ target_link_libraries(viper_env PUBLIC viper_common opencv_core opencv_imgproc o
   nlohmann_json::nlohmann_json yaml-cpp)
 target_include_directories(viper_env PUBLIC ${OpenCV_INCLUDE_DIRS})
 
-# EnvService (gRPC) and the batched env API, kept out of viper_env so it stays free of gRPC.
-add_library(viper_env_service
-  env_batch.cc
-  env_service.cc
-  remote_env.cc
-)
-target_link_libraries(viper_env_service PUBLIC viper_env viper_proto viper_grpc_auth gRPC::grpc++
-  absl::flat_hash_map absl::synchronization absl::time)
+add_subdirectory(service)

@@ -8,7 +8,7 @@
 
 #include "absl/status/statusor.h"
 #include "env/renderer.h"
-#include "explain/explanation.h"
+#include "explain/localisation/explanation.h"
 #include "explain/token_spans.h"
 
 namespace viper::explain {

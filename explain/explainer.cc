@@ -20,8 +20,8 @@ namespace viper::explain {
 
 namespace {
 
-captioner::Image ImageOf(const cv::Mat& rgb) {
-  captioner::Image image;
+captioner_service::Image ImageOf(const cv::Mat& rgb) {
+  captioner_service::Image image;
   image.width = rgb.cols;
   image.height = rgb.rows;
   image.rgb.assign(reinterpret_cast<const char*>(rgb.data), rgb.total() * rgb.elemSize());
@@ -103,13 +103,13 @@ void ScoreAgainst(const cv::Mat& heatmap, const std::vector<Region>& regions,
 
 }  // namespace
 
-Explainer::Explainer(const agent::Policy* policy, captioner::FlorenceCaptioner* captioner,
+Explainer::Explainer(const agent::Policy* policy, captioner_service::FlorenceCaptioner* captioner,
                      ExplainOptions options)
     : policy_(policy), captioner_(captioner), options_(std::move(options)) {}
 
 absl::Status Explainer::ExplainConcepts(const env::Frame& frame, const agent::Decision& decision,
                                         int chosen, ExplainedStep* step) {
-  const captioner::Image image = ImageOf(frame.rgb);
+  const captioner_service::Image image = ImageOf(frame.rgb);
   const cv::Size size = frame.rgb.size();
   const std::vector<ConceptMention> mentions = FindConcepts(step->caption);
   // A concept's strength: the largest |attribution| of its words.
@@ -217,7 +217,7 @@ absl::StatusOr<ExplainedEpisode> Explainer::Explain(env::Split split, int game_i
     env::Frame frame = renderer.Render(household);
     step.frame = frame.rgb.clone();
     step.ground_truth = frame.description;
-    const captioner::Image image = ImageOf(frame.rgb);
+    const captioner_service::Image image = ImageOf(frame.rgb);
     VIPER_ASSIGN_OR_RETURN(std::vector<std::string> captions,
                            captioner_->Caption({&image}, options_.caption));
     step.caption = captions.at(0);

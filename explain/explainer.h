@@ -10,13 +10,13 @@
 
 #include "absl/status/statusor.h"
 #include "agent/policy.h"
-#include "captioner_service/florence_captioner.h"
+#include "captioner_service/florence/florence_captioner.h"
 #include "env/env_options.h"
 #include "env/game.h"
 #include "env/renderer.h"
-#include "explain/explanation.h"
-#include "explain/localisation.h"
-#include "models/integrated_gradients.h"
+#include "explain/localisation/explanation.h"
+#include "explain/localisation/localisation.h"
+#include "models/attribution/integrated_gradients.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::explain {
@@ -28,7 +28,7 @@ struct ExplainOptions {
   // has it, instead of the strongest mentions; an episode where no caption has it is an error.
   std::string concept_phrase;
   bool baseline = true;  // also the image gradient of the action without the text step
-  captioner::CaptionSettings caption;
+  captioner_service::CaptionSettings caption;
   LocaliseOptions localise;
   env::EnvOptions env;  // image size, episode cap, data version
   int max_steps = 0;    // 0 = the episode cap
@@ -38,7 +38,7 @@ struct ExplainOptions {
 class Explainer {
  public:
   // Not owning; both must outlive the explainer.
-  Explainer(const agent::Policy* policy, captioner::FlorenceCaptioner* captioner,
+  Explainer(const agent::Policy* policy, captioner_service::FlorenceCaptioner* captioner,
             ExplainOptions options);
 
   // Errors: a game index outside the split (naming the range), model failures.
@@ -49,7 +49,7 @@ class Explainer {
                                ExplainedStep* step);
 
   const agent::Policy* policy_;
-  captioner::FlorenceCaptioner* captioner_;
+  captioner_service::FlorenceCaptioner* captioner_;
   ExplainOptions options_;
 };
 

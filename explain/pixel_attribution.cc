@@ -1,7 +1,7 @@
 #include "explain/pixel_attribution.h"
 
 #include "absl/strings/str_cat.h"
-#include "captioner_service/image_processor.h"
+#include "captioner_service/florence/image_processor.h"
 #include "common/status_macros.h"
 
 namespace viper::explain {
@@ -25,12 +25,12 @@ struct EncoderInputs {
   torch::Tensor pixels;
   torch::Tensor prompt;
 };
-absl::StatusOr<EncoderInputs> PrepareEncoderInputs(captioner::FlorenceCaptioner& captioner,
-                                                   const captioner::Image& image,
+absl::StatusOr<EncoderInputs> PrepareEncoderInputs(captioner_service::FlorenceCaptioner& captioner,
+                                                   const captioner_service::Image& image,
                                                    const std::string& task) {
   VIPER_ASSIGN_OR_RETURN(std::vector<int32_t> prompt32, captioner.PromptIds(task));
   VIPER_ASSIGN_OR_RETURN(torch::Tensor pixels,
-                         captioner::PreprocessImages({&image}, captioner.processor()));
+                         captioner_service::PreprocessImages({&image}, captioner.processor()));
   const torch::Device device = captioner.model().device();
   return EncoderInputs{pixels[0].to(device),
                        Row(std::vector<int64_t>(prompt32.begin(), prompt32.end())).to(device)};
@@ -38,7 +38,7 @@ absl::StatusOr<EncoderInputs> PrepareEncoderInputs(captioner::FlorenceCaptioner&
 
 }  // namespace
 
-absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner::FlorenceCaptioner& captioner,
+absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner_service::FlorenceCaptioner& captioner,
                                                 const std::string& caption) {
   const auto& tc = captioner.model().config().text;  // model() is non-const; config is read only
   CaptionTarget t;
@@ -53,7 +53,7 @@ absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner::FlorenceCaption
 }
 
 absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(
-    captioner::FlorenceCaptioner& captioner, const captioner::Image& image, const std::string& task,
+    captioner_service::FlorenceCaptioner& captioner, const captioner_service::Image& image, const std::string& task,
     const std::string& caption, ByteSpan span, const models::IgOptions& options) {
   if (span.begin >= span.end || span.end > caption.size()) {
     return absl::InvalidArgumentError(absl::StrCat(
@@ -88,8 +88,8 @@ absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(
   return out;
 }
 
-absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captioner,
-                                            const captioner::Image& image, const std::string& task,
+absl::StatusOr<cv::Mat> ActionPixelGradient(captioner_service::FlorenceCaptioner& captioner,
+                                            const captioner_service::Image& image, const std::string& task,
                                             const agent::Policy& policy,
                                             const agent::Decision& decision, int chosen) {
   VIPER_ASSIGN_OR_RETURN(DescriptionFunction fn, MakeDescriptionFunction(policy, decision, chosen));

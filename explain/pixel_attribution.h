@@ -8,10 +8,10 @@
 
 #include "absl/status/statusor.h"
 #include "agent/policy.h"
-#include "captioner_service/florence_captioner.h"
+#include "captioner_service/florence/florence_captioner.h"
 #include "explain/token_spans.h"
 #include "explain/word_attribution.h"
-#include "models/integrated_gradients.h"
+#include "models/attribution/integrated_gradients.h"
 #include "opencv2/core.hpp"
 
 namespace viper::explain {
@@ -28,21 +28,21 @@ struct CaptionTarget {
   std::vector<ByteSpan> word_spans;
   std::vector<TokenRange> word_tokens;
 };
-absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner::FlorenceCaptioner& captioner,
+absl::StatusOr<CaptionTarget> MakeCaptionTarget(const captioner_service::FlorenceCaptioner& captioner,
                                                 const std::string& caption);
 
 // Errors: a span outside the caption or one without tokens (e.g. only blanks), an undecodable
 // image. Baseline: zero normalised pixels (the dataset-mean image).
 absl::StatusOr<PixelAttribution> AttributeCaptionSpanToPixels(
-    captioner::FlorenceCaptioner& captioner, const captioner::Image& image, const std::string& task,
+    captioner_service::FlorenceCaptioner& captioner, const captioner_service::Image& image, const std::string& task,
     const std::string& caption, ByteSpan span, const models::IgOptions& options);
 
 // The "VLM agent" view without the text step: d log pi(chosen) / d pixels through captioner and
 // policy, where each description word's embedding is scaled by the captioner's probability of
 // that word given the image (teacher forced), so the action depends on the pixels differentiably.
 // `decision.description` must be the caption. Heatmap = |gradient| summed over channels.
-absl::StatusOr<cv::Mat> ActionPixelGradient(captioner::FlorenceCaptioner& captioner,
-                                            const captioner::Image& image, const std::string& task,
+absl::StatusOr<cv::Mat> ActionPixelGradient(captioner_service::FlorenceCaptioner& captioner,
+                                            const captioner_service::Image& image, const std::string& task,
                                             const agent::Policy& policy,
                                             const agent::Decision& decision, int chosen);
 

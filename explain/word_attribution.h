@@ -7,9 +7,9 @@
 
 #include "absl/status/statusor.h"
 #include "agent/policy.h"
-#include "explain/explanation.h"
+#include "explain/localisation/explanation.h"
 #include "explain/token_spans.h"
-#include "models/integrated_gradients.h"
+#include "models/attribution/integrated_gradients.h"
 
 namespace viper::explain {
 

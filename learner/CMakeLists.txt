@@ -1,16 +1,24 @@
-# --- viper_rl_protocol: the torch-free gRPC layer between actors and learner --------------------
-# Episode codec and validation, weight chunking, the durable deduplicating episode intake (WAL),
-# the weight publisher and the LearnerService server. No torch here: actors link the client side
-# of this without the training code.
-add_library(viper_rl_protocol
-  episode_codec.cc
-  episode_intake.cc
-  learner_server.cc
-  weight_chunks.cc
-  weight_publisher.cc
+# Training on top of the agent (torch): demonstrations, behavioural cloning, PPO, checkpoints,
+# the c10d collective, the metrics CSV and the learner process. service/ is the torch-free
+# server side (episode intake, weight publisher, LearnerService).
+add_subdirectory(service)
+add_library(viper_learner
+  bc_trainer.cc
+  checkpoint.cc
+  collective.cc
+  demonstrations.cc
+  learner_process.cc
+  metrics_csv.cc
+  ppo.cc
 )
-target_include_directories(viper_rl_protocol PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(viper_rl_protocol PUBLIC viper_proto viper_grpc_auth viper_metrics
-  gRPC::grpc++ absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-  absl::time absl::flat_hash_set absl::hash Threads::Threads)
-# --- end viper_rl_protocol -----------------------------------------------------------------------
+if(VIPER_WITH_CUDA)
+  target_sources(viper_learner PRIVATE collective_nccl.cc)
+endif()
+# ProcessGroupGloo.hpp includes Gloo's headers, which the torch wheel does not ship.
+set_property(SOURCE collective.cc APPEND PROPERTY COMPILE_OPTIONS -idirafter ${CMAKE_CURRENT_SOURCE_DIR}/gloo_api)
+set_property(SOURCE collective.cc APPEND PROPERTY COMPILE_DEFINITIONS USE_C10D_GLOO)
+target_include_directories(viper_learner PUBLIC ${PROJECT_SOURCE_DIR} ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(viper_learner PUBLIC viper_agent viper_learner_service viper_protocol viper_config
+  viper_common_metrics viper_common yaml-cpp opencv_core opencv_imgcodecs opencv_imgproc
+  nlohmann_json::nlohmann_json)
+viper_torch_pch(viper_learner)

@@ -50,7 +50,7 @@ struct BatchLoss {
 };
 
 absl::StatusOr<BatchLoss> ChosenNll(const agent::Policy& policy,
-                                    const std::vector<const rl::StepRecord*>& batch, bool with_lm) {
+                                    const std::vector<const protocol::StepRecord*>& batch, bool with_lm) {
   std::vector<agent::Decision> decisions;
   std::vector<int64_t> chosen;
   for (const auto* s : batch) {
@@ -68,7 +68,7 @@ absl::StatusOr<BatchLoss> ChosenNll(const agent::Policy& policy,
 
 // The command's verb ("go", "take", "put", "heat", ...): accuracy per verb says which decisions
 // the policy has not learned yet.
-std::string Verb(const rl::StepRecord& s) {
+std::string Verb(const protocol::StepRecord& s) {
   if (s.chosen < 0 || s.chosen >= static_cast<int>(s.candidates.size())) return "?";
   const std::string& a = s.candidates[s.chosen];
   return a.substr(0, a.find(' '));
@@ -77,12 +77,12 @@ std::string Verb(const rl::StepRecord& s) {
 }  // namespace
 
 absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& policy,
-                                                      const std::vector<rl::StepRecord>& steps,
+                                                      const std::vector<protocol::StepRecord>& steps,
                                                       int batch_size) {
   torch::NoGradGuard no_grad;
   double nll = 0, hits = 0;
   for (size_t i = 0; i < steps.size(); i += batch_size) {
-    std::vector<const rl::StepRecord*> batch;
+    std::vector<const protocol::StepRecord*> batch;
     for (size_t k = i; k < std::min(steps.size(), i + batch_size); ++k) batch.push_back(&steps[k]);
     VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(policy, batch, /*with_lm=*/false));
     nll += r.nll.sum().item<double>();
@@ -102,7 +102,7 @@ struct PaddedShape {
 
 size_t Words(const std::string& s) { return std::count(s.begin(), s.end(), ' ') + 1; }
 
-PaddedShape ShapeOf(const rl::StepRecord& s) {
+PaddedShape ShapeOf(const protocol::StepRecord& s) {
   PaddedShape shape;
   shape.candidates = s.candidates.size();
   for (const auto& c : s.candidates)
@@ -114,7 +114,7 @@ PaddedShape ShapeOf(const rl::StepRecord& s) {
 
 }  // namespace
 
-std::vector<std::vector<size_t>> EpochBatches(const std::vector<rl::StepRecord>& steps,
+std::vector<std::vector<size_t>> EpochBatches(const std::vector<protocol::StepRecord>& steps,
                                               int batch_size, int length_group_batches, Rng* rng) {
   TORCH_CHECK(batch_size > 0, "EpochBatches needs a positive batch size");
   std::vector<size_t> order(steps.size());
@@ -197,7 +197,7 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
     double loss_sum = 0, lm_sum = 0;
     std::map<std::string, std::pair<int, int>> by_verb;  // verb -> (hits, decisions)
     for (const auto& indices : batches) {
-      std::vector<const rl::StepRecord*> batch;
+      std::vector<const protocol::StepRecord*> batch;
       for (size_t k : indices) batch.push_back(&demos.steps[k]);
       VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(*policy, batch, o.lm_weight > 0));
       auto loss = r.nll.mean();

@@ -55,7 +55,7 @@ struct BcResult {
 
 // One epoch's batches of indices into `steps` (see BcOptions::length_group_batches): a permutation
 // of 0..steps.size()-1 cut into batches of at most `batch_size`.
-std::vector<std::vector<size_t>> EpochBatches(const std::vector<rl::StepRecord>& steps,
+std::vector<std::vector<size_t>> EpochBatches(const std::vector<protocol::StepRecord>& steps,
                                               int batch_size, int length_group_batches, Rng* rng);
 
 // The learning rate of step `step` (0-based) of `total_steps` under options.lr_schedule.
@@ -79,7 +79,7 @@ torch::Tensor LanguageModelNll(const models::LlamaModelImpl& model,
 
 // Mean -log pi(chosen) and accuracy (argmax == chosen) of `steps` under `policy`, no gradients.
 absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& policy,
-                                                      const std::vector<rl::StepRecord>& steps,
+                                                      const std::vector<protocol::StepRecord>& steps,
                                                       int batch_size);
 
 }  // namespace viper::learner

@@ -12,17 +12,6 @@
 
 namespace viper::learner {
 
-absl::StatusOr<CollectiveBackend> ParseCollectiveBackend(const std::string& name) {
-  if (name == "gloo") return CollectiveBackend::kGloo;
-  if (name == "nccl") return CollectiveBackend::kNccl;
-  return absl::InvalidArgumentError(
-      absl::StrCat("collective backend '", name, "' is not one of: gloo, nccl"));
-}
-
-const char* CollectiveBackendName(CollectiveBackend backend) {
-  return backend == CollectiveBackend::kNccl ? "nccl" : "gloo";
-}
-
 absl::Status CollectiveBackendAvailable(CollectiveBackend backend) {
   if (backend == CollectiveBackend::kGloo) return absl::OkStatus();
 #if VIPER_WITH_CUDA

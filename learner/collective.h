@@ -9,14 +9,13 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "config/collective_backend.h"
 
 namespace viper::learner {
 
-enum class CollectiveBackend { kGloo, kNccl };
-
-// "gloo" or "nccl"; anything else is an InvalidArgument naming the value.
-absl::StatusOr<CollectiveBackend> ParseCollectiveBackend(const std::string& name);
-const char* CollectiveBackendName(CollectiveBackend backend);
+using config::CollectiveBackend;
+using config::CollectiveBackendName;
+using config::ParseCollectiveBackend;
 
 // Whether this build and machine can run `backend` (NCCL needs a CUDA build and a visible GPU).
 absl::Status CollectiveBackendAvailable(CollectiveBackend backend);

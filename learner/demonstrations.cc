@@ -84,14 +84,14 @@ absl::Status FillCaptions(const DemonstrationOptions& o, const std::vector<std::
     }
   }
   for (size_t i = 0; i < missing.size(); i += o.caption_batch) {
-    std::vector<captioner::Image> images;
+    std::vector<captioner_service::Image> images;
     const size_t end = std::min(missing.size(), i + o.caption_batch);
     for (size_t k = i; k < end; ++k) {
-      VIPER_ASSIGN_OR_RETURN(auto img, captioner::DecodeEncodedImage(missing_bytes[missing[k]], captioner::ImageLimits{},
+      VIPER_ASSIGN_OR_RETURN(auto img, captioner_service::DecodeEncodedImage(missing_bytes[missing[k]], captioner_service::ImageLimits{},
                                                                      (fs::path(o.demos_dir) / missing[k]).string()));
       images.push_back(std::move(img));
     }
-    std::vector<const captioner::Image*> ptrs;
+    std::vector<const captioner_service::Image*> ptrs;
     for (const auto& im : images) ptrs.push_back(&im);
     VIPER_ASSIGN_OR_RETURN(auto texts, o.captioner->Caption(ptrs, o.caption_settings));
     for (size_t k = i; k < end; ++k) (*captions)[missing[k]] = texts[k - i];
@@ -147,7 +147,7 @@ absl::StatusOr<Demonstrations> LoadDemonstrations(const DemonstrationOptions& o)
       const auto it = std::find(admissible.begin(), admissible.end(), action);
       const bool skip = o.drop_look_inventory && (action == "look" || action == "inventory");
       if (it != admissible.end() && !skip) {
-        rl::StepRecord rec;
+        protocol::StepRecord rec;
         rec.goal = goal;
         switch (o.perception) {
           case Perception::kCaption:

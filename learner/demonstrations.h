@@ -10,7 +10,7 @@
 
 #include "absl/status/statusor.h"
 #include "captioner_service/captioner.h"
-#include "learner/episode.h"
+#include "protocol/episode.h"
 
 namespace viper::learner {
 
@@ -22,15 +22,15 @@ const char* PerceptionName(Perception p);
 struct DemonstrationOptions {
   std::string demos_dir;
   Perception perception = Perception::kCaption;
-  captioner::Captioner* captioner = nullptr;  // for kCaption when captions.json lacks this model
-  captioner::CaptionSettings caption_settings;
+  captioner_service::Captioner* captioner = nullptr;  // for kCaption when captions.json lacks this model
+  captioner_service::CaptionSettings caption_settings;
   int caption_batch = 16;
   bool drop_look_inventory = true;  // as the authors' code does
   std::function<void(const std::string&)> progress;
 };
 
 struct Demonstrations {
-  std::vector<rl::StepRecord> steps;    // successful episodes only; chosen = the expert's action
+  std::vector<protocol::StepRecord> steps;    // successful episodes only; chosen = the expert's action
   std::vector<std::string> task_types;  // per step
   int episodes = 0;
   int captioned_frames = 0;  // frames the captioner ran on in this call (0 when cached)

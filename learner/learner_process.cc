@@ -14,19 +14,19 @@
 #include "agent/policy.h"
 #include "agent/weights.h"
 #include "common/file_io.h"
-#include "common/metrics.h"
-#include "common/metrics_http_server.h"
+#include "common/metrics/metrics.h"
+#include "common/metrics/metrics_http_server.h"
 #include "common/random.h"
 #include "common/status_macros.h"
 #include "learner/checkpoint.h"
 #include "learner/collective.h"
-#include "learner/episode_codec.h"
-#include "learner/episode_intake.h"
-#include "learner/learner_server.h"
+#include "protocol/episode_codec.h"
+#include "learner/service/episode_intake.h"
+#include "learner/service/learner_server.h"
 #include "learner/metrics_csv.h"
 #include "learner/ppo.h"
-#include "learner/weight_publisher.h"
-#include "models/device.h"
+#include "learner/service/weight_publisher.h"
+#include "models/core/device.h"
 
 namespace viper::learner {
 
@@ -36,10 +36,10 @@ namespace {
 
 constexpr char kLedgerFile[] = "episodes_used.tsv";
 
-std::string SerializeBatch(const std::vector<rl::Episode>& episodes, uint64_t seed) {
-  rl::v1::SubmitRequest r;
-  r.set_protocol_version(rl::kLearnerProtocolVersion);
-  for (const auto& e : episodes) rl::ToProto(e, r.add_episodes());
+std::string SerializeBatch(const std::vector<protocol::Episode>& episodes, uint64_t seed) {
+  protocol::v1::SubmitRequest r;
+  r.set_protocol_version(protocol::kLearnerProtocolVersion);
+  for (const auto& e : episodes) protocol::ToProto(e, r.add_episodes());
   std::string out(sizeof(seed), '\0');
   std::memcpy(out.data(), &seed, sizeof(seed));  // the minibatch shuffle seed leads
   return out + r.SerializeAsString();
@@ -94,19 +94,19 @@ struct LearnerMetrics {
   }
 };
 
-absl::Status RunOtherRank(const RunConfig& c, Collective* collective, PpoTrainer* trainer,
+absl::Status RunOtherRank(const config::RunConfig& c, Collective* collective, PpoTrainer* trainer,
                           const LearnerProcessOptions& o) {
   while (true) {
     const std::string bytes = collective->BroadcastBytes("");
     if (bytes.empty()) return absl::OkStatus();
     uint64_t seed = 0;
-    rl::v1::SubmitRequest r;
+    protocol::v1::SubmitRequest r;
     if (bytes.size() < sizeof(seed) || !r.ParseFromString(bytes.substr(sizeof(seed)))) {
       return absl::DataLossError("rank 0 sent an unreadable batch");
     }
     std::memcpy(&seed, bytes.data(), sizeof(seed));
-    std::vector<rl::Episode> episodes;
-    for (auto& e : *r.mutable_episodes()) episodes.push_back(rl::FromProto(std::move(e)));
+    std::vector<protocol::Episode> episodes;
+    for (auto& e : *r.mutable_episodes()) episodes.push_back(protocol::FromProto(std::move(e)));
     VIPER_ASSIGN_OR_RETURN(auto stats, trainer->Update(episodes, seed));
     if (o.progress)
       o.progress(absl::StrFormat("rank %d: update on %d samples", o.rank, stats.samples));
@@ -115,7 +115,7 @@ absl::Status RunOtherRank(const RunConfig& c, Collective* collective, PpoTrainer
 
 }  // namespace
 
-absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
+absl::Status RunLearner(const config::RunConfig& c, const LearnerProcessOptions& o) {
   auto say = [&](const std::string& s) {
     if (o.progress) o.progress(s);
   };
@@ -174,19 +174,19 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
 
   MetricsRegistry registry;
   VIPER_ASSIGN_OR_RETURN(LearnerMetrics metrics, LearnerMetrics::Register(registry));
-  rl::EpisodeIntakeOptions io;
+  learner::EpisodeIntakeOptions io;
   io.metrics = &registry;
   io.log = [&](absl::string_view line) { say(std::string(line)); };
   VIPER_ASSIGN_OR_RETURN(auto intake,
-                         rl::EpisodeIntake::Open(run_dir.string(), state.wal_consumed_offset, io));
-  rl::WeightPublisher publisher;
+                         learner::EpisodeIntake::Open(run_dir.string(), state.wal_consumed_offset, io));
+  learner::WeightPublisher publisher;
   VIPER_RETURN_IF_ERROR(publisher.Publish(agent::ExportWeights(*policy, state.policy_version)));
-  rl::LearnerServerOptions so;
+  learner::LearnerServerOptions so;
   so.address = absl::StrCat(c.bind_host, ":", c.learner_port);
   so.auth_token = c.auth_token;
   so.intake = intake.get();
   so.publisher = &publisher;
-  VIPER_ASSIGN_OR_RETURN(auto server, rl::StartLearnerServer(so));
+  VIPER_ASSIGN_OR_RETURN(auto server, learner::StartLearnerServer(so));
   std::unique_ptr<MetricsHttpServer> http;
   if (c.learner_metrics_port > 0) {
     VIPER_ASSIGN_OR_RETURN(
@@ -223,16 +223,16 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
   auto collect_start = std::chrono::steady_clock::now();
   while (state.updates < c.updates && !stopping()) {
     const uint64_t batch_start_offset = intake->consumed_offset();
-    std::vector<rl::Episode> batch;
+    std::vector<protocol::Episode> batch;
     std::vector<std::string> lines;
     int64_t steps = 0;
     while (steps < c.steps_per_update && !stopping()) {
-      std::vector<rl::Episode> got = intake->Take(64);
+      std::vector<protocol::Episode> got = intake->Take(64);
       if (got.empty()) {
         std::this_thread::sleep_for(std::chrono::milliseconds(20));
         continue;
       }
-      for (rl::Episode& e : got) {
+      for (protocol::Episode& e : got) {
         const int64_t lag = state.policy_version - e.policy_version;
         const char* outcome = lag < 0 ? "lost" : lag > c.max_policy_lag ? "stale" : "used";
         lines.push_back(absl::StrFormat("%s\t%d\t%d\t%d\t%d\t%s\n", e.id.actor_id, e.id.incarnation,
@@ -268,7 +268,7 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
     collect_start = std::chrono::steady_clock::now();
     ++state.updates;
     ++state.policy_version;
-    rl::WeightSet weights = agent::ExportWeights(*policy, state.policy_version);
+    protocol::WeightSet weights = agent::ExportWeights(*policy, state.policy_version);
     int64_t bytes = 0;
     for (const auto& t : weights.tensors) bytes += static_cast<int64_t>(t.bytes.size());
     VIPER_RETURN_IF_ERROR(publisher.Publish(std::move(weights)));
@@ -332,11 +332,11 @@ absl::Status RunLearner(const RunConfig& c, const LearnerProcessOptions& o) {
 
 absl::StatusOr<LedgerAudit> AuditRun(const std::string& run_dir) {
   LedgerAudit a;
-  if (!fs::exists(fs::path(run_dir) / rl::kEpisodeWalFileName)) {
+  if (!fs::exists(fs::path(run_dir) / learner::kEpisodeWalFileName)) {
     return absl::NotFoundError(absl::StrCat(run_dir, " has no episode log (",
-                                            rl::kEpisodeWalFileName, "): not a run folder"));
+                                            learner::kEpisodeWalFileName, "): not a run folder"));
   }
-  VIPER_ASSIGN_OR_RETURN(auto intake, rl::EpisodeIntake::Open(run_dir, 0));
+  VIPER_ASSIGN_OR_RETURN(auto intake, learner::EpisodeIntake::Open(run_dir, 0));
   std::set<std::tuple<std::string, uint64_t, uint64_t>> acked;
   for (const auto& e : intake->TakeAll()) acked.insert({e.id.actor_id, e.id.incarnation, e.id.seq});
   a.acknowledged = static_cast<int64_t>(acked.size());

@@ -9,7 +9,7 @@
 #include <string>
 
 #include "absl/status/status.h"
-#include "learner/run_config.h"
+#include "config/run_config.h"
 
 namespace viper::learner {
 
@@ -21,7 +21,7 @@ struct LearnerProcessOptions {
   std::function<void(const std::string&)> progress;
 };
 
-absl::Status RunLearner(const RunConfig& config, const LearnerProcessOptions& options);
+absl::Status RunLearner(const config::RunConfig& config, const LearnerProcessOptions& options);
 
 // The episode ledger (<run>/episodes_used.tsv): one line per episode handed to the training loop,
 // "actor\tincarnation\tseq\tpolicy_version\tupdate\toutcome" with outcome used, stale or lost.

@@ -11,11 +11,11 @@
 
 namespace viper::learner {
 
-std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes, double gamma,
+std::vector<PpoSample> BuildPpoSamples(const std::vector<protocol::Episode>& episodes, double gamma,
                                        double lambda, const std::vector<double>* baselines) {
   std::vector<PpoSample> out;
   for (size_t ei = 0; ei < episodes.size(); ++ei) {
-    const rl::Episode& e = episodes[ei];
+    const protocol::Episode& e = episodes[ei];
     auto value = [&](size_t i) {
       return baselines ? (*baselines)[ei] : static_cast<double>(e.steps[i].value);
     };
@@ -23,7 +23,7 @@ std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes,
     std::vector<PpoSample> samples(n);
     double gae = 0;
     for (size_t i = n; i-- > 0;) {
-      const rl::StepRecord& s = e.steps[i];
+      const protocol::StepRecord& s = e.steps[i];
       const double next_value = i + 1 < n ? value(i + 1) : 0.0;
       const double delta = s.reward + gamma * next_value - value(i);
       gae = delta + gamma * lambda * gae;
@@ -34,7 +34,7 @@ std::vector<PpoSample> BuildPpoSamples(const std::vector<rl::Episode>& episodes,
   return out;
 }
 
-std::vector<double> TaskMeanBaselines(const std::vector<rl::Episode>& episodes) {
+std::vector<double> TaskMeanBaselines(const std::vector<protocol::Episode>& episodes) {
   std::map<std::string, std::pair<double, int>> by_task;  // reward sum, episodes
   double all_sum = 0;
   std::vector<double> total(episodes.size(), 0.0);
@@ -188,7 +188,7 @@ absl::StatusOr<torch::Tensor> PpoTrainer::ReferenceLogProbs(const std::vector<Pp
   return ref;
 }
 
-absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<rl::Episode>& episodes,
+absl::StatusOr<PpoStats> PpoTrainer::Update(const std::vector<protocol::Episode>& episodes,
                                             uint64_t shuffle_seed) {
   std::vector<double> baselines;
   if (options_.baseline == "task_mean") {

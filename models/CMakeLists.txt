@@ -1,26 +1,19 @@
-# The model runtime: tensor files, tokenizers, the Llama/Mistral decoder with LoRA and a value
-# head, the action scorer. No networking, no OpenCV: it also builds alone against a newer libtorch.
-include(tensor_files.cmake)
-include(tokenizers.cmake OPTIONAL)
-
-add_library(viper_models
-  action_scorer.cc
-  attention.cc
-  davit.cc
-  device.cc
-  florence2.cc
-  florence2_config.cc
-  flat_parameters.cc
-  generation.cc
-  integrated_gradients.cc
-  kv_cache.cc
-  llama.cc
-  lora.cc
-  peft_adapter.cc
-  rope.cc
-  value_head.cc
-)
-target_include_directories(viper_models PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(viper_models PUBLIC viper_tensor_files ${TORCH_LIBRARIES}
-  absl::status absl::statusor absl::strings nlohmann_json::nlohmann_json)
-target_precompile_headers(viper_models PRIVATE <torch/torch.h>)
+# The model runtime, one library per concern; no networking, no OpenCV.
+#   formats/     safetensors and Hugging Face config.json
+#   tokenizers/  tokenizer.json (BPE, WordLevel) and SentencePiece tokenizer.model (no torch)
+#   core/        what both model families share: attention, KV cache, layer norm, devices, flat parameters
+#   generation/  greedy and beam search with repetition penalty and no-repeat n-grams
+#   attribution/ integrated gradients
+#   lm/          Llama/Mistral decoder, LoRA and PEFT adapters, RoPE, value head, action scorer
+#   florence2/   Florence-2: DaViT vision tower and the BART encoder-decoder
+add_subdirectory(formats)
+add_subdirectory(tokenizers)
+add_subdirectory(core)
+add_subdirectory(generation)
+add_subdirectory(attribution)
+add_subdirectory(lm)
+add_subdirectory(florence2)
+# Everything above, for the modules that use the models as a whole.
+add_library(viper_models INTERFACE)
+target_link_libraries(viper_models INTERFACE viper_models_formats viper_models_tokenizers viper_models_core
+  viper_models_generation viper_models_attribution viper_models_lm viper_models_florence2)

@@ -1,3 +1,1 @@
-# --- viper_actor_client tests --------------------------------------------------------------------
-viper_test(learner_client_test SRCS learner_client_test.cc LIBS viper_actor_client)
-# --- end viper_actor_client tests ----------------------------------------------------------------
+viper_test(learner_client_test SRCS learner_client_test.cc LIBS viper_actor)

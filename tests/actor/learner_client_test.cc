@@ -12,16 +12,16 @@
 #include "absl/time/clock.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
-#include "learner/episode_intake.h"
-#include "learner/learner_server.h"
-#include "learner/weight_publisher.h"
-#include "tests/learner/test_episodes.h"
+#include "learner/service/episode_intake.h"
+#include "learner/service/learner_server.h"
+#include "learner/service/weight_publisher.h"
+#include "tests/protocol/test_episodes.h"
 
 namespace viper::actor {
 namespace {
 
-using rl::testing::MakeEpisode;
-using rl::testing::MakeWeightSet;
+using protocol::testing::MakeEpisode;
+using protocol::testing::MakeWeightSet;
 using ::testing::HasSubstr;
 
 RetryOptions FastRetry() {
@@ -47,22 +47,22 @@ class LearnerClientTest : public ::testing::Test {
   }
 
   void OpenIntake(uint64_t consumed) {
-    rl::EpisodeIntakeOptions options;
+    learner::EpisodeIntakeOptions options;
     options.log = Quiet();
-    auto intake = rl::EpisodeIntake::Open(dir_, consumed, options);
+    auto intake = learner::EpisodeIntake::Open(dir_, consumed, options);
     ASSERT_TRUE(intake.ok()) << intake.status();
     intake_ = std::move(*intake);
   }
 
   // port 0: a free one, remembered for restarts on the same port.
   void StartServer(int port = 0) {
-    rl::LearnerServerOptions options;
+    learner::LearnerServerOptions options;
     options.address = absl::StrCat("127.0.0.1:", port);
     options.auth_token = "tok";
     options.intake = intake_.get();
     options.publisher = &publisher_;
     options.shutdown_grace = absl::Seconds(1);
-    auto server = rl::StartLearnerServer(options);
+    auto server = learner::StartLearnerServer(options);
     ASSERT_TRUE(server.ok()) << server.status();
     server_ = std::move(*server);
     port_ = server_->port();
@@ -90,9 +90,9 @@ class LearnerClientTest : public ::testing::Test {
   }
 
   std::string dir_;
-  std::unique_ptr<rl::EpisodeIntake> intake_;
-  rl::WeightPublisher publisher_;
-  std::unique_ptr<rl::LearnerServer> server_;
+  std::unique_ptr<learner::EpisodeIntake> intake_;
+  learner::WeightPublisher publisher_;
+  std::unique_ptr<learner::LearnerServer> server_;
   int port_ = 0;
 };
 
@@ -104,7 +104,7 @@ TEST_F(LearnerClientTest, OutboxResendsAcrossLearnerRestartAndEachEpisodeCountsO
 
   // The learner trains on 6 of them and checkpoints, then dies.
   std::map<uint64_t, int> trained;
-  for (const rl::Episode& e : intake_->Take(6)) ++trained[e.id.seq];
+  for (const protocol::Episode& e : intake_->Take(6)) ++trained[e.id.seq];
   const uint64_t checkpoint = intake_->consumed_offset();
   server_->Shutdown();
   server_.reset();
@@ -120,7 +120,7 @@ TEST_F(LearnerClientTest, OutboxResendsAcrossLearnerRestartAndEachEpisodeCountsO
   OpenIntake(checkpoint);
   StartServer(port_);
   ASSERT_TRUE(outbox.Flush(absl::Seconds(10)).ok()) << outbox.queued();
-  for (const rl::Episode& e : intake_->TakeAll()) ++trained[e.id.seq];
+  for (const protocol::Episode& e : intake_->TakeAll()) ++trained[e.id.seq];
   ASSERT_EQ(trained.size(), 25u);
   for (const auto& [seq, n] : trained) EXPECT_EQ(n, 1) << "seq " << seq;
 
@@ -140,7 +140,7 @@ TEST_F(LearnerClientTest, RejectedEpisodeIsDroppedAndCounted) {
     absl::MutexLock lock(&mu);
     lines.emplace_back(line);
   };
-  rl::Episode bad = MakeEpisode("a", 1, 1);
+  protocol::Episode bad = MakeEpisode("a", 1, 1);
   bad.steps.back().done = false;
   {
     EpisodeOutbox checking(CreateLearnerChannel(Target()), OutboxOptions());
@@ -219,7 +219,7 @@ TEST_F(LearnerClientTest, OutboxIsBounded) {
 }
 
 TEST_F(LearnerClientTest, WatcherGetsVersionsAndReconnectsAfterLearnerRestart) {
-  const rl::WeightSet v1 = MakeWeightSet(1, 3 << 20);
+  const protocol::WeightSet v1 = MakeWeightSet(1, 3 << 20);
   ASSERT_TRUE(publisher_.Publish(v1).ok());
   StartServer();
   WeightWatcher watcher(CreateLearnerChannel(Target()), WatcherOptions());

@@ -1,4 +1,4 @@
-# libprotobuf.so must come before libsentencepiece.so (via viper_tokenizers) in the binary's
+# libprotobuf.so must come before libsentencepiece.so (via viper_models_tokenizers) in the binary's
 # NEEDED list: sentencepiece carries its own copy of protobuf-lite internals, and when it wins the
 # symbol lookup the binary crashes in protobuf's static initialisers before main() (gtest
 # discovery segfaults). --no-as-needed keeps the entry although the test itself uses no protobuf.

@@ -10,14 +10,14 @@
 #include "agent/evaluation.h"
 #include "agent/prompt.h"
 #include "env/catalog.h"
-#include "env/env_batch.h"
+#include "env/service/env_batch.h"
 #include "tests/agent/test_policy.h"
 
 namespace viper::agent {
 namespace {
 
 struct Played {
-  std::vector<rl::Episode> episodes;
+  std::vector<protocol::Episode> episodes;
   int64_t env_steps = 0;
   uint64_t next_seq = 0;
 };
@@ -39,7 +39,7 @@ Played Play(Describer* describer, int games, int num_envs, bool render) {
         if (next >= games) return std::nullopt;
         return GameRef{env::Split::kTrain, next++};
       },
-      [&](rl::Episode e) {
+      [&](protocol::Episode e) {
         out.episodes.push_back(std::move(e));
         return absl::OkStatus();
       });
@@ -60,7 +60,7 @@ TEST(EpisodeRunnerTest, RandomTextOracleEpisodesAreWellFormed) {
 
   std::vector<uint64_t> seqs;
   int64_t steps = 0;
-  for (const rl::Episode& e : p.episodes) {
+  for (const protocol::Episode& e : p.episodes) {
     SCOPED_TRACE(e.game);
     EXPECT_EQ(e.id.actor_id, "actor-7");
     EXPECT_EQ(e.id.incarnation, 4u);
@@ -72,7 +72,7 @@ TEST(EpisodeRunnerTest, RandomTextOracleEpisodesAreWellFormed) {
     EXPECT_LE(e.steps.size(), 30u);  // the default episode cap
     std::vector<std::string> history;
     for (size_t i = 0; i < e.steps.size(); ++i) {
-      const rl::StepRecord& s = e.steps[i];
+      const protocol::StepRecord& s = e.steps[i];
       ASSERT_FALSE(s.candidates.empty());
       ASSERT_GE(s.chosen, 0);
       ASSERT_LT(s.chosen, static_cast<int>(s.candidates.size()));
@@ -120,7 +120,7 @@ TEST(EpisodeRunnerTest, CallbackErrorEndsTheRun) {
   int next = 0;
   const absl::Status s = runner.Run(
       [&]() -> std::optional<GameRef> { return next < 4 ? std::optional<GameRef>(GameRef{env::Split::kTrain, next++}) : std::nullopt; },
-      [](rl::Episode) { return absl::AbortedError("stop"); });
+      [](protocol::Episode) { return absl::AbortedError("stop"); });
   EXPECT_EQ(s.code(), absl::StatusCode::kAborted);
   EXPECT_EQ(runner.episodes(), 1);
 }

@@ -90,7 +90,7 @@ TEST_F(PolicyTest, ExportApplyRoundTripMakesPoliciesScoreAlike) {
   const auto want = MustScore(*a, d);
   ASSERT_GT(MaxAbsDiff(Finite(before), Finite(want)), 1e-4) << "the policies should differ before the copy";
 
-  const rl::WeightSet set = ExportWeights(*a, 3);
+  const protocol::WeightSet set = ExportWeights(*a, 3);
   EXPECT_EQ(set.version, 3);
   const auto named = a->NamedTrainable();
   ASSERT_EQ(set.tensors.size(), named.size());
@@ -135,7 +135,7 @@ class BadWeightsTest : public PolicyTest {
     EXPECT_EQ(MaxAbsDiff(after.values, before_.values), 0.0f);
   }
   std::unique_ptr<Policy> a_, b_;
-  rl::WeightSet set_;
+  protocol::WeightSet set_;
   models::ScoringOutput before_;
 };
 

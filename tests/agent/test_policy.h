@@ -15,7 +15,7 @@
 #include "absl/strings/str_cat.h"
 #include "agent/policy.h"
 #include "agent/tiny_policy.h"
-#include "learner/episode.h"
+#include "protocol/episode.h"
 
 namespace viper::agent::testing {
 
@@ -106,19 +106,19 @@ inline float MaxAbsDiff(const torch::Tensor& a, const torch::Tensor& b) {
 }
 
 // Synthetic episodes from the tiny vocabulary: varied candidates, rewards and behaviour values.
-inline std::vector<rl::Episode> SyntheticEpisodes(int n, int steps_each) {
+inline std::vector<protocol::Episode> SyntheticEpisodes(int n, int steps_each) {
   const std::vector<std::string> pool = {"go to countertop 1", "go to fridge 1", "take apple 1 from countertop 1",
                                          "open fridge 1", "look", "inventory", "examine apple 1",
                                          "clean apple 1 with sinkbasin 1"};
-  std::vector<rl::Episode> out;
+  std::vector<protocol::Episode> out;
   for (int e = 0; e < n; ++e) {
-    rl::Episode ep;
+    protocol::Episode ep;
     ep.id = {"synthetic", 0, static_cast<uint64_t>(e)};
     ep.task_type = "pick_and_place_simple";
     ep.won = e % 2 == 0;
     std::vector<std::string> history;
     for (int i = 0; i < steps_each; ++i) {
-      rl::StepRecord s;
+      protocol::StepRecord s;
       s.goal = "put a clean apple in fridge";
       s.description = (i + e) % 2 ? TinyTexts()[2] : TinyTexts()[3];
       s.past_actions = history.size() > 5 ? std::vector<std::string>(history.end() - 5, history.end()) : history;

@@ -12,7 +12,7 @@
 #include "grpcpp/client_context.h"
 #include "gtest/gtest.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 namespace {
 
 using ::testing::_;
@@ -204,4 +204,4 @@ TEST(FromGrpcStatusTest, KeepsCodeAndMessage) {
 }
 
 }  // namespace
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

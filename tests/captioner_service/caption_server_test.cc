@@ -33,7 +33,7 @@
 #include "opencv2/core.hpp"
 #include "opencv2/imgcodecs.hpp"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 namespace {
 
 using ::testing::AllOf;
@@ -587,4 +587,4 @@ TEST(CaptionServerOptionsTest, InvalidOptionsAreRejected) {
 }
 
 }  // namespace
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

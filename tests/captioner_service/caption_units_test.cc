@@ -13,13 +13,13 @@
 #include "captioner_service/caption_server.h"
 #include "captioner_service/fake_captioner.h"
 #include "captioner_service/image_input.h"
-#include "common/metrics.h"
+#include "common/metrics/metrics.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "opencv2/core.hpp"
 #include "opencv2/imgcodecs.hpp"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 namespace {
 
 using ::testing::_;
@@ -448,4 +448,4 @@ TEST_F(BatcherTest, CaptionsGoIntoTheCache) {
 }
 
 }  // namespace
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

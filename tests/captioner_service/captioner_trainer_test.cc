@@ -5,14 +5,14 @@
 #include <fstream>
 #include <string>
 
-#include "captioner_service/caption_dataset.h"
-#include "captioner_service/captioner_trainer.h"
-#include "captioner_service/florence_captioner.h"
+#include "captioner_service/training/caption_dataset.h"
+#include "captioner_service/training/captioner_trainer.h"
+#include "captioner_service/florence/florence_captioner.h"
 #include "gtest/gtest.h"
-#include "models/florence2.h"
+#include "models/florence2/florence2.h"
 #include "nlohmann/json.hpp"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 namespace {
 
 TEST(CaptionDatasetTest, MentionedObjectsLongestNameWinsAndPluralsCount) {
@@ -293,4 +293,4 @@ TEST(CaptionerTrainerTest, DecoderRunsSplitOffLongTargetsWhenPaddingCostsMoreTha
 }
 
 }  // namespace
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

@@ -1,4 +1,4 @@
-#include "captioner_service/image_processor.h"
+#include "captioner_service/florence/image_processor.h"
 
 #include <gtest/gtest.h>
 
@@ -9,9 +9,9 @@
 #include <numeric>
 #include <vector>
 
-#include "captioner_service/bicubic_resample.h"
+#include "captioner_service/florence/bicubic_resample.h"
 
-namespace viper::captioner {
+namespace viper::captioner_service {
 namespace {
 
 TEST(BicubicResampleTest, ConstantImageStaysConstant) {
@@ -167,4 +167,4 @@ TEST(ImageProcessorTest, RejectsAnImageWhoseBytesDoNotMatchItsSize) {
 }
 
 }  // namespace
-}  // namespace viper::captioner
+}  // namespace viper::captioner_service

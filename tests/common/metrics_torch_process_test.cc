@@ -2,8 +2,8 @@
 // their static TLS exceeds civetweb's fixed worker-thread stack unless the stack floor holds.
 #include <torch/torch.h>
 
-#include "common/metrics.h"
-#include "common/metrics_http_server.h"
+#include "common/metrics/metrics.h"
+#include "common/metrics/metrics_http_server.h"
 #include "gtest/gtest.h"
 
 namespace viper {

@@ -1,7 +1,7 @@
 // EnvService end to end: in-process server on 127.0.0.1:0, the remote client, LocalEnvBatch and a
 // plain HouseholdEnv + Renderer must give byte-identical episodes; malformed requests get clear
 // errors and leave the server serving.
-#include "env/env_service.h"
+#include "env/service/env_service.h"
 
 #include <cstring>
 #include <memory>
@@ -11,13 +11,13 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
-#include "common/grpc_auth.h"
+#include "common/grpc/grpc_auth.h"
 #include "common/hash.h"
-#include "env/env_batch.h"
+#include "env/service/env_batch.h"
 #include "env/expert.h"
 #include "env/game.h"
 #include "env/household_env.h"
-#include "env/remote_env.h"
+#include "env/service/remote_env.h"
 #include "env/renderer.h"
 #include "gmock/gmock.h"
 #include "grpcpp/client_context.h"

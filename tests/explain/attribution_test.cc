@@ -13,7 +13,7 @@
 #include "explain/pixel_attribution.h"
 #include "explain/token_spans.h"
 #include "explain/word_attribution.h"
-#include "models/hf_tokenizer.h"
+#include "models/tokenizers/hf_tokenizer.h"
 #include "tests/agent/test_policy.h"
 #include "tests/explain/test_captioner.h"
 
@@ -176,9 +176,9 @@ class PixelAttributionTest : public ::testing::Test {
     image_.height = frame_.rgb.rows;
     image_.rgb.assign(reinterpret_cast<const char*>(frame_.rgb.data), frame_.rgb.total() * 3);
   }
-  std::unique_ptr<captioner::FlorenceCaptioner> captioner_;
+  std::unique_ptr<captioner_service::FlorenceCaptioner> captioner_;
   env::Frame frame_;
-  captioner::Image image_;
+  captioner_service::Image image_;
 };
 
 TEST_F(PixelAttributionTest, CompletenessGapWithinOnePercentAtFiftyGaussLegendreSteps) {

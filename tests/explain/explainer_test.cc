@@ -9,7 +9,7 @@
 #include <fstream>
 
 #include "explain/concepts.h"
-#include "explain/report.h"
+#include "explain/report/report.h"
 #include "tests/agent/test_policy.h"
 #include "tests/explain/test_captioner.h"
 
@@ -30,7 +30,7 @@ class ExplainerTest : public ::testing::Test {
     options_.ig.internal_batch_size = 8;
     options_.max_steps = 2;
   }
-  std::unique_ptr<captioner::FlorenceCaptioner> captioner_;
+  std::unique_ptr<captioner_service::FlorenceCaptioner> captioner_;
   std::unique_ptr<agent::Policy> policy_;
   ExplainOptions options_;
 };

@@ -1,4 +1,4 @@
-#include "explain/localisation.h"
+#include "explain/localisation/localisation.h"
 
 #include <gtest/gtest.h>
 

@@ -1,4 +1,4 @@
-#include "explain/report.h"
+#include "explain/report/report.h"
 
 #include <unistd.h>
 

@@ -10,8 +10,8 @@
 #include <string>
 
 #include "absl/strings/str_cat.h"
-#include "captioner_service/captioner_trainer.h"
-#include "captioner_service/florence_captioner.h"
+#include "captioner_service/training/captioner_trainer.h"
+#include "captioner_service/florence/florence_captioner.h"
 
 namespace viper::explain::testing {
 
@@ -20,20 +20,20 @@ inline const std::string& TinyCaptionerDir() {
     const std::string d =
         absl::StrCat(::testing::TempDir(), "/viper_explain_captioner_", ::getpid());
     std::filesystem::remove_all(d);
-    captioner::CaptionerTrainOptions o;
+    captioner_service::CaptionerTrainOptions o;
     o.out_dir = d;
     o.max_games = 2;
     o.max_steps = 4;
     o.batch_size = 4;
-    const absl::Status s = captioner::TrainTinyCaptioner(o);
+    const absl::Status s = captioner_service::TrainTinyCaptioner(o);
     EXPECT_TRUE(s.ok()) << s;
     return d;
   }();
   return dir;
 }
 
-inline std::unique_ptr<captioner::FlorenceCaptioner> LoadTinyCaptioner() {
-  auto c = captioner::FlorenceCaptioner::Load(TinyCaptionerDir());
+inline std::unique_ptr<captioner_service::FlorenceCaptioner> LoadTinyCaptioner() {
+  auto c = captioner_service::FlorenceCaptioner::Load(TinyCaptionerDir());
   EXPECT_TRUE(c.ok()) << c.status();
   return c.ok() ? std::move(*c) : nullptr;
 }

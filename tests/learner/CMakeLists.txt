@@ -1,14 +1,10 @@
-# --- viper_rl_protocol tests ---------------------------------------------------------------------
-viper_test(episode_codec_test SRCS episode_codec_test.cc LIBS viper_rl_protocol)
-viper_test(episode_intake_test SRCS episode_intake_test.cc LIBS viper_rl_protocol)
-viper_test(learner_server_test SRCS learner_server_test.cc LIBS viper_rl_protocol)
-# --- end viper_rl_protocol tests -----------------------------------------------------------------
-# --- viper_learner_training tests (torch) --------------------------------------------------------
+viper_test(episode_intake_test SRCS episode_intake_test.cc LIBS viper_learner_service)
+viper_test(learner_server_test SRCS learner_server_test.cc LIBS viper_learner_service)
+# --- viper_learner tests (torch) --------------------------------------------------------
 # libprotobuf.so ahead of libsentencepiece.so in NEEDED: see tests/agent/CMakeLists.txt.
-set(VIPER_TRAINING_TEST_LIBS -Wl,--no-as-needed protobuf::libprotobuf -Wl,--as-needed viper_learner_training)
+set(VIPER_TRAINING_TEST_LIBS -Wl,--no-as-needed protobuf::libprotobuf -Wl,--as-needed viper_learner)
 viper_test(ppo_test SRCS ppo_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(checkpoint_test SRCS checkpoint_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
-viper_test(run_config_test SRCS run_config_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(metrics_csv_test SRCS metrics_csv_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(demonstrations_test SRCS demonstrations_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})
 viper_test(bc_trainer_test SRCS bc_trainer_test.cc LIBS ${VIPER_TRAINING_TEST_LIBS})

@@ -60,9 +60,9 @@ TEST(BcOptionsTest, EachBadFieldIsNamed) {
 }
 
 // Decisions with 1..30 candidates of 2..5 words and prompts of varying length.
-std::vector<rl::StepRecord> MixedDecisions(int n) {
+std::vector<protocol::StepRecord> MixedDecisions(int n) {
   Rng rng(7);
-  std::vector<rl::StepRecord> steps(n);
+  std::vector<protocol::StepRecord> steps(n);
   for (auto& s : steps) {
     s.goal = "put a apple in fridge";
     s.description = std::string(rng.UniformInt(1, 40), 'x');
@@ -75,7 +75,7 @@ std::vector<rl::StepRecord> MixedDecisions(int n) {
 }
 
 // Candidate slots the scorer pads each batch to: batch size x the largest candidate count.
-size_t PaddedCandidates(const std::vector<rl::StepRecord>& steps,
+size_t PaddedCandidates(const std::vector<protocol::StepRecord>& steps,
                         const std::vector<std::vector<size_t>>& batches) {
   size_t padded = 0;
   for (const auto& b : batches) {

@@ -79,7 +79,7 @@ TEST(DemonstrationsTest, TextOracleDropsLookAndKeepsHistory) {
   ASSERT_EQ(d->steps.size(), 2u);
   EXPECT_EQ(d->task_types, (std::vector<std::string>{"pick_and_place_simple", "pick_and_place_simple"}));
 
-  const rl::StepRecord& go = d->steps[0];
+  const protocol::StepRecord& go = d->steps[0];
   EXPECT_EQ(go.goal, "put a clean apple in fridge");
   EXPECT_EQ(go.description, "text observation 1");
   EXPECT_EQ(go.candidates, (std::vector<std::string>{"go to countertop 1", "look", "inventory"}));
@@ -87,7 +87,7 @@ TEST(DemonstrationsTest, TextOracleDropsLookAndKeepsHistory) {
   EXPECT_EQ(go.past_actions, std::vector<std::string>{"look"});  // the dropped look still happened
   EXPECT_FALSE(go.done);
 
-  const rl::StepRecord& take = d->steps[1];
+  const protocol::StepRecord& take = d->steps[1];
   EXPECT_EQ(take.description, "text observation 3");
   EXPECT_EQ(take.chosen, 1);
   EXPECT_EQ(take.candidates[take.chosen], "take apple 1 from countertop 1");
@@ -225,7 +225,7 @@ TEST(DemonstrationsTest, CaptionsAreReusedOnlyForTheSameModelAndFrameBytes) {
     ASSERT_TRUE(cv::imwrite((dir / "train_0000" / ("frame_00" + std::to_string(t) + ".png")).string(), img));
   };
   for (int t = 0; t < 4; ++t) write_frame(t, 10 * (t + 1));
-  captioner::FakeCaptioner fake;
+  captioner_service::FakeCaptioner fake;
   o.perception = Perception::kCaption;
   o.captioner = &fake;
   auto first = LoadDemonstrations(o);
@@ -247,9 +247,9 @@ TEST(DemonstrationsTest, CaptionsAreReusedOnlyForTheSameModelAndFrameBytes) {
   EXPECT_EQ(rewritten->steps[1].description, "mean colour 40 40 40");
 
   // Another model: everything again.
-  captioner::FakeCaptionerOptions other_options;
+  captioner_service::FakeCaptionerOptions other_options;
   other_options.model_id = "fake-captioner/other";
-  captioner::FakeCaptioner other(other_options);
+  captioner_service::FakeCaptioner other(other_options);
   o.captioner = &other;
   auto other_model = LoadDemonstrations(o);
   ASSERT_TRUE(other_model.ok()) << other_model.status();

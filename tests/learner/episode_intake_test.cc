@@ -1,4 +1,4 @@
-#include "learner/episode_intake.h"
+#include "learner/service/episode_intake.h"
 
 #include <fcntl.h>
 #include <unistd.h>
@@ -13,12 +13,12 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
-#include "common/metrics.h"
+#include "common/metrics/metrics.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
-#include "tests/learner/test_episodes.h"
+#include "tests/protocol/test_episodes.h"
 
-namespace viper::rl {
+namespace viper::learner {
 namespace {
 
 using ::testing::ElementsAre;
@@ -41,9 +41,9 @@ void WriteAll(const std::string& path, const std::string& bytes) {
   out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
 }
 
-std::vector<uint64_t> Seqs(const std::vector<Episode>& episodes) {
+std::vector<uint64_t> Seqs(const std::vector<protocol::Episode>& episodes) {
   std::vector<uint64_t> out;
-  for (const Episode& e : episodes) out.push_back(e.id.seq);
+  for (const protocol::Episode& e : episodes) out.push_back(e.id.seq);
   return out;
 }
 
@@ -122,7 +122,7 @@ TEST(EpisodeIntakeTest, DeduplicatesWithinAndAcrossCalls) {
 TEST(EpisodeIntakeTest, RejectsMalformedWithReasonAndStoresNothingOfIt) {
   auto intake = OpenOrDie(FreshDir("reject"), 0);
   ASSERT_NE(intake, nullptr);
-  Episode bad = MakeEpisode("a", 1, 1);
+  protocol::Episode bad = MakeEpisode("a", 1, 1);
   bad.steps[1].chosen = 7;
   auto acks = intake->Accept({MakeEpisode("a", 1, 0), bad});
   ASSERT_TRUE(acks.ok());
@@ -161,7 +161,7 @@ TEST(EpisodeIntakeTest, ReplayAfterRestartHandsOutExactlyTheUnconsumedOnce) {
                         MakeEpisode("b", 5, 3), MakeEpisode("b", 5, 4)});
     ASSERT_TRUE(acks.ok());
     for (const EpisodeAck& a : *acks) EXPECT_EQ(a.status, AckStatus::kDuplicate);
-    const std::vector<Episode> taken = intake->TakeAll();
+    const std::vector<protocol::Episode> taken = intake->TakeAll();
     EXPECT_THAT(Seqs(taken), ElementsAre(2, 3, 4));
     EXPECT_EQ(taken[1].id.actor_id, "b");
     EXPECT_EQ(taken[1].steps.size(), 3u);
@@ -344,7 +344,7 @@ TEST(EpisodeIntakeTest, CompactionKeepsOffsetsAndDedup) {
     quiet.log = [](absl::string_view) {};
     auto intake = OpenOrDie(dir, 0, quiet);
     ASSERT_NE(intake, nullptr);
-    std::vector<Episode> batch;
+    std::vector<protocol::Episode> batch;
     for (uint64_t s = 0; s < 10; ++s) batch.push_back(MakeEpisode("a", 1, s, 20));
     ASSERT_TRUE(intake->Accept(std::move(batch)).ok());
     intake->Take(6);
@@ -395,7 +395,7 @@ TEST(EpisodeIntakeTest, ConcurrentResendsStoreEachEpisodeOnce) {
   for (int t = 0; t < 4; ++t) {
     threads.emplace_back([&] {
       for (uint64_t s = 0; s < 50; s += 5) {
-        std::vector<Episode> batch;
+        std::vector<protocol::Episode> batch;
         for (uint64_t k = s; k < s + 5; ++k) batch.push_back(MakeEpisode("a", 1, k, 1));
         auto acks = intake->Accept(std::move(batch));
         ASSERT_TRUE(acks.ok());
@@ -415,7 +415,7 @@ TEST(EpisodeIntakeTest, CountsIntoMetricsRegistry) {
   options.metrics = &registry;
   auto intake = OpenOrDie(FreshDir("metrics"), 0, options);
   ASSERT_NE(intake, nullptr);
-  Episode bad = MakeEpisode("a", 1, 2);
+  protocol::Episode bad = MakeEpisode("a", 1, 2);
   bad.task_type.clear();
   ASSERT_TRUE(intake->Accept({MakeEpisode("a", 1, 0), MakeEpisode("a", 1, 0), bad}).ok());
   const std::string text = registry.Expose();
@@ -426,4 +426,4 @@ TEST(EpisodeIntakeTest, CountsIntoMetricsRegistry) {
 }
 
 }  // namespace
-}  // namespace viper::rl
+}  // namespace viper::learner

@@ -1,4 +1,4 @@
-#include "learner/learner_server.h"
+#include "learner/service/learner_server.h"
 
 #include <unistd.h>
 
@@ -13,15 +13,15 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
-#include "common/grpc_auth.h"
+#include "common/grpc/grpc_auth.h"
 #include "gmock/gmock.h"
 #include "grpcpp/create_channel.h"
 #include "grpcpp/security/credentials.h"
 #include "gtest/gtest.h"
-#include "learner/episode_codec.h"
-#include "tests/learner/test_episodes.h"
+#include "protocol/episode_codec.h"
+#include "tests/protocol/test_episodes.h"
 
-namespace viper::rl {
+namespace viper::learner {
 namespace {
 
 using ::testing::HasSubstr;
@@ -52,11 +52,11 @@ class LearnerServerTest : public ::testing::Test {
     stub_ = learner::v1::LearnerService::NewStub(channel_);
   }
 
-  grpc::Status Submit(const std::vector<Episode>& episodes, v1::SubmitResponse* response,
+  grpc::Status Submit(const std::vector<protocol::Episode>& episodes, v1::SubmitResponse* response,
                       const std::string& token = "") {
     v1::SubmitRequest request;
     request.set_protocol_version(1);
-    for (const Episode& e : episodes) ToProto(e, request.add_episodes());
+    for (const protocol::Episode& e : episodes) protocol::ToProto(e, request.add_episodes());
     grpc::ClientContext context;
     context.set_deadline(absl::ToChronoTime(absl::Now() + absl::Seconds(5)));
     AttachBearerToken(&context, token);
@@ -72,9 +72,9 @@ class LearnerServerTest : public ::testing::Test {
 };
 
 // Reads one complete version from an open stream.
-absl::StatusOr<WeightSet> ReadVersion(grpc::ClientReader<v1::WeightsChunk>* reader,
+absl::StatusOr<protocol::WeightSet> ReadVersion(grpc::ClientReader<v1::WeightsChunk>* reader,
                                       std::vector<size_t>* chunk_sizes = nullptr) {
-  WeightSetAssembler assembler;
+  protocol::WeightSetAssembler assembler;
   v1::WeightsChunk chunk;
   while (reader->Read(&chunk)) {
     if (chunk_sizes != nullptr) chunk_sizes->push_back(chunk.data().size());
@@ -112,7 +112,7 @@ TEST_F(LearnerServerTest, SubmitIsAcknowledgedAndPending) {
   EXPECT_EQ(response.acks(1).id().seq(), 1u);
   EXPECT_EQ(response.acks(1).id().actor_id(), "a");
   EXPECT_EQ(intake_->pending(), 2u);
-  const std::vector<Episode> taken = intake_->TakeAll();
+  const std::vector<protocol::Episode> taken = intake_->TakeAll();
   ASSERT_EQ(taken.size(), 2u);
   EXPECT_EQ(taken[0].steps[2].candidates[1], "take apple 1 from countertop 1");
 }
@@ -130,7 +130,7 @@ TEST_F(LearnerServerTest, DuplicateResendIsAcknowledgedButNotPendingTwice) {
 
 TEST_F(LearnerServerTest, MalformedEpisodeIsRejectedAndTheRestOfTheBatchAccepted) {
   StartServer();
-  Episode bad = MakeEpisode("a", 1, 1);
+  protocol::Episode bad = MakeEpisode("a", 1, 1);
   bad.steps[2].behaviour_logp = std::numeric_limits<float>::quiet_NaN();
   v1::SubmitResponse response;
   ASSERT_TRUE(Submit({MakeEpisode("a", 1, 0), bad, MakeEpisode("a", 1, 2)}, &response).ok());
@@ -208,9 +208,9 @@ TEST_F(LearnerServerTest, OversizeMessageIsRefused) {
   LearnerServerOptions options;
   options.max_receive_message_bytes = 64 << 10;
   StartServer(options);
-  std::vector<Episode> big;
+  std::vector<protocol::Episode> big;
   for (uint64_t s = 0; s < 10; ++s) {
-    Episode e = MakeEpisode("a", 1, s);
+    protocol::Episode e = MakeEpisode("a", 1, s);
     e.steps[0].description = std::string(10000, 'd');
     big.push_back(std::move(e));
   }
@@ -227,7 +227,7 @@ TEST_F(LearnerServerTest, LateJoinerGetsTheCurrentVersionAtOnce) {
   ASSERT_TRUE(publisher_.Publish(MakeWeightSet(3)).ok());
   const absl::Time start = absl::Now();
   auto w = OpenWatch(stub_.get(), -1);
-  absl::StatusOr<WeightSet> got = ReadVersion(w->reader.get());
+  absl::StatusOr<protocol::WeightSet> got = ReadVersion(w->reader.get());
   ASSERT_TRUE(got.ok()) << got.status();
   EXPECT_EQ(got->version, 3);
   EXPECT_LT(absl::Now() - start, absl::Seconds(2));
@@ -249,14 +249,14 @@ TEST_F(LearnerServerTest, LateJoinerGetsTheCurrentVersionAtOnce) {
 
 TEST_F(LearnerServerTest, FiveMiBTensorArrivesChunkedAndByteIdentical) {
   StartServer();
-  const WeightSet set = MakeWeightSet(1, (5 << 20) + 48);
+  const protocol::WeightSet set = MakeWeightSet(1, (5 << 20) + 48);
   ASSERT_TRUE(publisher_.Publish(set).ok());
   auto w = OpenWatch(stub_.get(), -1);
   std::vector<size_t> sizes;
-  absl::StatusOr<WeightSet> got = ReadVersion(w->reader.get(), &sizes);
+  absl::StatusOr<protocol::WeightSet> got = ReadVersion(w->reader.get(), &sizes);
   ASSERT_TRUE(got.ok()) << got.status();
   EXPECT_EQ(sizes.size(), 7u);  // 6 chunks for 5 MiB + 48 bytes, 1 for the bias
-  for (size_t n : sizes) EXPECT_LE(n, kMaxWeightsChunkBytes);
+  for (size_t n : sizes) EXPECT_LE(n, protocol::kMaxWeightsChunkBytes);
   ASSERT_EQ(got->tensors.size(), 2u);
   EXPECT_EQ(got->tensors[0].bytes.size(), set.tensors[0].bytes.size());
   EXPECT_TRUE(got->tensors[0].bytes == set.tensors[0].bytes);
@@ -269,7 +269,7 @@ TEST_F(LearnerServerTest, NewVersionIsPushedToThreeWatchers) {
   StartServer();
   ASSERT_TRUE(publisher_.Publish(MakeWeightSet(1)).ok());
   std::vector<std::unique_ptr<Watch>> watches;
-  std::vector<absl::StatusOr<WeightSet>> first(3, absl::UnknownError("")),
+  std::vector<absl::StatusOr<protocol::WeightSet>> first(3, absl::UnknownError("")),
       second(3, absl::UnknownError(""));
   std::vector<std::thread> readers;
   absl::Notification all_have_first;
@@ -283,7 +283,7 @@ TEST_F(LearnerServerTest, NewVersionIsPushedToThreeWatchers) {
     });
   }
   ASSERT_TRUE(all_have_first.WaitForNotificationWithTimeout(absl::Seconds(5)));
-  const WeightSet v2 = MakeWeightSet(2, 64 << 10);
+  const protocol::WeightSet v2 = MakeWeightSet(2, 64 << 10);
   ASSERT_TRUE(publisher_.Publish(v2).ok());
   for (std::thread& t : readers) t.join();
   for (int i = 0; i < 3; ++i) {
@@ -333,7 +333,7 @@ TEST_F(LearnerServerTest, BadOptionsAndAddressesAreErrors) {
 TEST_F(LearnerServerTest, PublisherRefusesOldVersionsAndBadSets) {
   ASSERT_TRUE(publisher_.Publish(MakeWeightSet(5)).ok());
   EXPECT_EQ(publisher_.Publish(MakeWeightSet(5)).code(), absl::StatusCode::kFailedPrecondition);
-  WeightSet bad = MakeWeightSet(6);
+  protocol::WeightSet bad = MakeWeightSet(6);
   bad.tensors[0].shape = {3};
   EXPECT_EQ(publisher_.Publish(bad).code(), absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(publisher_.current_version(), 5);
@@ -342,4 +342,4 @@ TEST_F(LearnerServerTest, PublisherRefusesOldVersionsAndBadSets) {
 }
 
 }  // namespace
-}  // namespace viper::rl
+}  // namespace viper::learner

@@ -28,8 +28,8 @@ class PpoTest : public ::testing::Test {
   void SetUp() override { torch::set_num_threads(1); }
 };
 
-rl::StepRecord Step(float reward, float value, bool done) {
-  rl::StepRecord s;
+protocol::StepRecord Step(float reward, float value, bool done) {
+  protocol::StepRecord s;
   s.reward = reward;
   s.value = value;
   s.done = done;
@@ -37,12 +37,12 @@ rl::StepRecord Step(float reward, float value, bool done) {
 }
 
 TEST_F(PpoTest, GaeMatchesAHandComputedEpisode) {
-  rl::Episode e;
+  protocol::Episode e;
   e.steps = {Step(0.0f, 0.5f, false), Step(0.5f, 0.2f, false), Step(1.0f, -0.1f, true)};
-  rl::Episode one;
+  protocol::Episode one;
   one.steps = {Step(0.0f, 0.3f, true)};
   // Named: samples point into these episodes.
-  const std::vector<rl::Episode> episodes = {e, one};
+  const std::vector<protocol::Episode> episodes = {e, one};
   const auto samples = BuildPpoSamples(episodes, 0.9, 0.8);
   ASSERT_EQ(samples.size(), 4u);
   // delta_t = r_t + gamma V_{t+1} - V_t (V after the terminal step = 0); A_t = delta_t + gamma lambda A_{t+1}.
@@ -61,8 +61,8 @@ TEST_F(PpoTest, GaeMatchesAHandComputedEpisode) {
   EXPECT_EQ(samples[3].step, &episodes[1].steps[0]);
 }
 
-rl::Episode OneStep(const std::string& task, bool won) {
-  rl::Episode e;
+protocol::Episode OneStep(const std::string& task, bool won) {
+  protocol::Episode e;
   e.task_type = task;
   e.won = won;
   e.steps = {Step(won ? 1.0f : 0.0f, 0.7f, true)};
@@ -70,7 +70,7 @@ rl::Episode OneStep(const std::string& task, bool won) {
 }
 
 TEST_F(PpoTest, TaskMeanBaselineIsTheLeaveOneOutMeanOfTheSameTaskType) {
-  const std::vector<rl::Episode> episodes = {OneStep("heat", true), OneStep("heat", false), OneStep("heat", true),
+  const std::vector<protocol::Episode> episodes = {OneStep("heat", true), OneStep("heat", false), OneStep("heat", true),
                                              OneStep("cool", true)};
   const auto b = TaskMeanBaselines(episodes);
   ASSERT_EQ(b.size(), 4u);
@@ -101,7 +101,7 @@ TEST_F(PpoTest, UnknownBaselineIsRefused) {
 
 TEST_F(PpoTest, ExplainedVarianceIsOneForAPerfectCriticAndZeroForAConstant) {
   // Two one-step episodes (return = reward): a critic that knows them, then one that guesses 0.5.
-  std::vector<rl::Episode> episodes(2);
+  std::vector<protocol::Episode> episodes(2);
   episodes[0].steps = {Step(1.0f, 1.0f, true)};
   episodes[1].steps = {Step(0.0f, 0.0f, true)};
   EXPECT_NEAR(ExplainedVariance(BuildPpoSamples(episodes, 0.99, 0.95)), 1.0, 1e-9);
@@ -225,11 +225,11 @@ TEST_F(PpoTest, UpdatesMoveProbabilityOntoTheRewardedAction) {
   const double p_before = initial.log_probs[0][1].exp().item<double>();
   for (int update = 0; update < 6; ++update) {
     const auto now = scored();
-    std::vector<rl::Episode> episodes;
+    std::vector<protocol::Episode> episodes;
     for (int rep = 0; rep < 2; ++rep) {
       for (int c = 0; c < static_cast<int>(d.candidates.size()); ++c) {
-        rl::Episode e;
-        rl::StepRecord s;
+        protocol::Episode e;
+        protocol::StepRecord s;
         s.goal = d.goal;
         s.description = d.description;
         s.candidates = d.candidates;
@@ -254,7 +254,7 @@ TEST_F(PpoTest, UpdatesMoveProbabilityOntoTheRewardedAction) {
 }
 
 // A tiny policy (perturbation 1) after one update with `o` on `episodes`.
-std::unique_ptr<agent::Policy> UpdatedTiny(const PpoOptions& o, const std::vector<rl::Episode>& episodes,
+std::unique_ptr<agent::Policy> UpdatedTiny(const PpoOptions& o, const std::vector<protocol::Episode>& episodes,
                                            uint64_t shuffle_seed, PpoStats* stats) {
   auto policy = LoadTiny();
   Perturb(*policy, 1);

@@ -1,4 +1,4 @@
-#include "models/action_scorer.h"
+#include "models/lm/action_scorer.h"
 
 #include "common/random.h"
 #include "gtest/gtest.h"

@@ -1,4 +1,4 @@
-#include "models/flat_parameters.h"
+#include "models/core/flat_parameters.h"
 
 #include <gtest/gtest.h>
 

@@ -1,6 +1,6 @@
 // Florence-2: config.json, the DaViT tower, the projector, the BART encoder-decoder, KV-cached
 // stepping, and the native transformers folder layout (save, load, errors, original names).
-#include "models/florence2.h"
+#include "models/florence2/florence2.h"
 
 #include <chrono>
 #include <cmath>
@@ -14,7 +14,7 @@
 #include "absl/strings/str_cat.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
-#include "models/safetensors.h"
+#include "models/formats/safetensors.h"
 #include "nlohmann/json.hpp"
 #include "test_models.h"
 

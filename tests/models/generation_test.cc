@@ -1,4 +1,4 @@
-#include "models/generation.h"
+#include "models/generation/generation.h"
 
 #include <cmath>
 #include <limits>

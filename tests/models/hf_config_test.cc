@@ -1,4 +1,4 @@
-#include "models/hf_config.h"
+#include "models/formats/hf_config.h"
 
 #include <stdlib.h>
 

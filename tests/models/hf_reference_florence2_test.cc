@@ -17,8 +17,8 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "gtest/gtest.h"
-#include "models/florence2.h"
-#include "models/generation.h"
+#include "models/florence2/florence2.h"
+#include "models/generation/generation.h"
 #include "nlohmann/json.hpp"
 #include "tests/models/hf_reference_io.h"
 

@@ -1,4 +1,4 @@
-#include "models/integrated_gradients.h"
+#include "models/attribution/integrated_gradients.h"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>

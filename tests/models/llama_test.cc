@@ -1,9 +1,9 @@
-#include "models/llama.h"
+#include "models/lm/llama.h"
 
 #include <filesystem>
 
 #include "gtest/gtest.h"
-#include "models/safetensors.h"
+#include "models/formats/safetensors.h"
 #include "test_models.h"
 
 namespace viper::models {

@@ -1,9 +1,9 @@
-#include "models/peft_adapter.h"
+#include "models/lm/peft_adapter.h"
 
 #include <fstream>
 
 #include "gtest/gtest.h"
-#include "models/safetensors.h"
+#include "models/formats/safetensors.h"
 #include "nlohmann/json.hpp"
 #include "test_models.h"
 

@@ -1,4 +1,4 @@
-#include "models/safetensors.h"
+#include "models/formats/safetensors.h"
 
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/arange.h>

@@ -4,7 +4,7 @@
 #include <filesystem>
 #include <string>
 
-#include "models/llama.h"
+#include "models/lm/llama.h"
 
 namespace viper::models::testing {
 

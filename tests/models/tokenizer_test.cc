@@ -1,4 +1,4 @@
-#include "models/tokenizer.h"
+#include "models/tokenizers/tokenizer.h"
 
 #include <unistd.h>
 
@@ -16,9 +16,9 @@
 #include "absl/strings/str_join.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
-#include "models/hf_tokenizer.h"
-#include "models/sentencepiece_tokenizer.h"
-#include "models/wordlevel_builder.h"
+#include "models/tokenizers/hf_tokenizer.h"
+#include "models/tokenizers/sentencepiece_tokenizer.h"
+#include "models/tokenizers/wordlevel_builder.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::models {

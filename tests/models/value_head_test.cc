@@ -1,4 +1,4 @@
-#include "models/value_head.h"
+#include "models/lm/value_head.h"
 
 #include "gtest/gtest.h"
 #include "test_models.h"

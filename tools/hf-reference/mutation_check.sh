@@ -9,10 +9,10 @@ cd "$(dirname "$0")/../.."
 
 # name | file | sed expression | what it breaks
 mutations=(
-  "rope_rotation|models/rope.cc|s/torch::cat({-x2, x1}, -1)/torch::cat({x2, -x1}, -1)/|rotate-half sign flipped"
-  "rope_llama3_band|models/rope.cc|s/if (wavelen > low_wavelen)/if (wavelen > 2 * low_wavelen)/|llama3 scaling band edge doubled"
-  "lora_scaling|models/lora.cc|s#: alpha / r; }#: alpha / (2.0 * r); }#|LoRA scaling alpha/(2r) instead of alpha/r"
-  "sliding_window|models/llama.cc|s/< \*config_.sliding_window/<= *config_.sliding_window/g|window one token wider"
+  "rope_rotation|models/lm/rope.cc|s/torch::cat({-x2, x1}, -1)/torch::cat({x2, -x1}, -1)/|rotate-half sign flipped"
+  "rope_llama3_band|models/lm/rope.cc|s/if (wavelen > low_wavelen)/if (wavelen > 2 * low_wavelen)/|llama3 scaling band edge doubled"
+  "lora_scaling|models/lm/lora.cc|s#: alpha / r; }#: alpha / (2.0 * r); }#|LoRA scaling alpha/(2r) instead of alpha/r"
+  "sliding_window|models/lm/llama.cc|s/< \*config_.sliding_window/<= *config_.sliding_window/g|window one token wider"
 )
 
 restore() {

@@ -1,0 +1,308 @@
+#include <chrono>
+#include <fstream>
+#include <iostream>
+
+#include "absl/strings/str_format.h"
+#include "bench/bench_commands.h"
+#include "common/proc_stats.h"
+#include "common/random.h"
+#include "common/status_macros.h"
+#include "learner/collective.h"
+#include "models/lm/action_scorer.h"
+#include "models/core/device.h"
+#include "nlohmann/json.hpp"
+
+namespace viper::bench {
+
+using cli::AddCaptionServerFlags;
+using cli::AddEnvFlags;
+using cli::AddThreadsFlag;
+using cli::ApplyThreadsFlag;
+using cli::CaptionServerOptionsFromFlags;
+using cli::EnvOptionsFromFlags;
+using cli::Fail;
+using cli::ParseOrExit;
+
+using nlohmann::json;
+
+namespace {
+
+struct PpoUpdateBench {
+  int steps = 0;  // samples in the update's batch
+  int epochs = 1;
+  int minibatch = 250;  // samples per optimiser step
+  int microbatch = 8;   // samples per forward/backward (gradients accumulate)
+  std::string backend;  // "" = no collective; gloo | nccl: one rank reduces through c10d
+  int store_port = 29555;
+};
+
+// The work of one PPO update (PpoTrainer::Update) on synthetic samples: per epoch and minibatch,
+// trie-mode scoring with autograd of every sample, a policy-gradient + value loss, backward,
+// the gradients flattened and summed through the c10d collective (one rank), clip, Adam.
+// Returns seconds per update and the backend's device.
+absl::StatusOr<json> TimePpoUpdate(const models::ActionScorer& scorer, models::ValueHead head,
+                                   const std::vector<models::ScoringRequest>& prompts,
+                                   const PpoUpdateBench& b, torch::Device device) {
+  std::unique_ptr<learner::Collective> collective;
+  if (!b.backend.empty()) {
+    VIPER_ASSIGN_OR_RETURN(auto backend, learner::ParseCollectiveBackend(b.backend));
+    VIPER_ASSIGN_OR_RETURN(
+        collective, learner::Collective::Connect("127.0.0.1", b.store_port, 0, 1, 60, backend));
+  }
+  std::vector<torch::Tensor> params = scorer.model().TrainableParameters();
+  for (const auto& p : head->parameters()) params.push_back(p);
+  torch::optim::Adam adam(params, torch::optim::AdamOptions(1e-4));
+  auto step_minibatch = [&](int first, int count) -> absl::Status {
+    adam.zero_grad();
+    for (int m = first; m < first + count; m += b.microbatch) {
+      std::vector<models::ScoringRequest> micro;
+      for (int i = m; i < std::min(first + count, m + b.microbatch); ++i) {
+        micro.push_back(prompts[i % prompts.size()]);
+      }
+      VIPER_ASSIGN_OR_RETURN(auto out, scorer.Score(micro));
+      torch::Tensor loss =
+          -out.log_probs.select(1, 0).sum() / count + 0.5 * out.values.pow(2).sum() / count;
+      loss.backward();
+    }
+    std::vector<torch::Tensor> grads;
+    for (const auto& p : params) {
+      grads.push_back(p.grad().defined() ? p.grad().flatten() : torch::zeros_like(p).flatten());
+    }
+    torch::Tensor flat = torch::cat(grads);
+    if (collective) collective->AllReduceSum(flat);
+    torch::nn::utils::clip_grad_norm_(params, 0.5);
+    adam.step();
+    return absl::OkStatus();
+  };
+  VIPER_RETURN_IF_ERROR(step_minibatch(0, std::min(b.minibatch, b.steps)));  // warm-up
+  if (device.is_cuda()) torch::cuda::synchronize();
+  const auto start = std::chrono::steady_clock::now();
+  for (int e = 0; e < b.epochs; ++e) {
+    for (int first = 0; first < b.steps; first += b.minibatch) {
+      VIPER_RETURN_IF_ERROR(step_minibatch(first, std::min(b.minibatch, b.steps - first)));
+    }
+  }
+  if (device.is_cuda()) torch::cuda::synchronize();
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return json{{"steps", b.steps},
+              {"epochs", b.epochs},
+              {"minibatch", b.minibatch},
+              {"microbatch", b.microbatch},
+              {"backend", b.backend.empty() ? "none" : b.backend},
+              {"collective_device", collective ? collective->device().str() : "none"},
+              {"seconds_per_update", s},
+              {"peak_rss_mib", PeakResidentMiB()}};
+}
+
+}  // namespace
+
+int BenchScorer(const Args& args) {
+  ArgParser p("bench scorer",
+              "Action scoring on an ALFWorld-shaped workload (envs x prompt tokens x candidates x "
+              "candidate tokens): "
+              "time per step with the shared-prefix scorer vs scoring every prompt+candidate on "
+              "its own, their ratio, "
+              "tokens/s and peak RSS. Random weights; --shape builds published model shapes (for "
+              "GPU machines).");
+  p.AddString("shape", "bench", "bench (hidden 512, 8 layers) | llama-3.2-1b | mistral-7b");
+  p.AddInt("envs", 8, "prompts per step");
+  p.AddInt("prompt-tokens", 250, "mean prompt length");
+  p.AddInt("candidates", 30, "candidates per prompt");
+  p.AddInt("candidate-tokens", 8, "mean candidate length");
+  p.AddInt(
+      "prefix-groups", 6,
+      "candidates fall into this many groups that share all but their last 2 tokens, as ALFWorld's "
+      "\"go to cabinet 1..6\" do (0 = independent random candidates)");
+  p.AddInt("repeats", 1, "timed steps per mode (after one warm-up)");
+  p.AddInt("threads", 0, "torch intra-op threads (0 = default)");
+  p.AddBool("skip-naive", "time only the shared scorer");
+  p.AddString("device", "cpu", "cpu, cuda or cuda:N");
+  p.AddString("dtype", "float32", "float32, bfloat16 or float16");
+  p.AddInt("ppo-steps", 0,
+           "also time one PPO update over this many steps (the quickstart's 400; 0 = skip): "
+           "scoring with autograd, backward, gradient all-reduce, Adam, on synthetic samples");
+  p.AddInt("ppo-epochs", 1, "epochs of that update (PPO's default is 4; the time scales with it)");
+  p.AddInt("ppo-minibatch", 250, "samples per optimiser step");
+  p.AddInt("ppo-microbatch", 8, "samples per forward/backward pass (gradients accumulate)");
+  p.AddString("backend", "",
+              "c10d backend the update's gradients go through (gloo | nccl; '' = none)");
+  p.AddInt("store-port", 29555, "TCPStore port of that one-rank collective");
+  p.AddBool("json", "print JSON");
+  int code = 0;
+  if (!ParseOrExit(p, args, &code)) return code;
+  models::LlamaConfig config;
+  const std::string shape = p.GetString("shape");
+  if (shape == "bench") {
+    config = models::TinyLlamaConfig(32000, 512, 8, 8, 8, 1408);
+    config.max_position_embeddings = 4096;
+  } else if (shape == "llama-3.2-1b") {
+    config = models::Llama32_1BShape();
+  } else if (shape == "mistral-7b") {
+    config = models::Mistral7BShape();
+  } else {
+    return Fail(absl::InvalidArgumentError(absl::StrCat("unknown --shape '", shape, "'")));
+  }
+  auto parsed_dtype = models::ParseDtype(p.GetString("dtype"));
+  if (!parsed_dtype.ok())
+    return Fail(
+        absl::InvalidArgumentError(absl::StrCat("--dtype: ", parsed_dtype.status().message())));
+  const torch::ScalarType dtype = *parsed_dtype;
+  auto parsed_device = models::ParseAvailableDevice(p.GetString("device"));
+  if (!parsed_device.ok()) {
+    return Fail(absl::Status(parsed_device.status().code(),
+                             absl::StrCat("--device: ", parsed_device.status().message())));
+  }
+  const torch::Device device = *parsed_device;
+  int64_t params = 0;
+  for (const auto& [name, s] : models::LlamaTensorShapes(config)) {
+    int64_t n = 1;
+    for (int64_t d : s) n *= d;
+    params += n;
+  }
+  const double weights_mib = params * 4.0 / (1 << 20);  // built in float32 before conversion
+  if (device.is_cpu() && weights_mib * 1.2 > AvailableMemoryMiB()) {
+    return Fail(absl::ResourceExhaustedError(
+        absl::StrFormat("--shape %s needs ~%.0f MiB for random float32 weights, %.0f MiB "
+                        "available; run it on a GPU machine",
+                        shape, weights_mib, AvailableMemoryMiB())));
+  }
+  if (p.GetInt("threads") > 0) torch::set_num_threads(static_cast<int>(p.GetInt("threads")));
+  const int envs = static_cast<int>(p.GetInt("envs")),
+            candidates = static_cast<int>(p.GetInt("candidates"));
+  const int prompt_tokens = static_cast<int>(p.GetInt("prompt-tokens")),
+            cand_tokens = static_cast<int>(p.GetInt("candidate-tokens"));
+  const int groups = static_cast<int>(p.GetInt("prefix-groups"));
+  if (envs < 1 || candidates < 1 || prompt_tokens < 2 || cand_tokens < 1 ||
+      p.GetInt("repeats") < 1 || groups < 0) {
+    return Fail(
+        absl::InvalidArgumentError("--envs, --candidates, --repeats >= 1; --prompt-tokens >= 2; "
+                                   "--candidate-tokens >= 1; --prefix-groups >= 0"));
+  }
+
+  auto model = models::LlamaModelImpl::Random(config, 1);
+  models::LoraOptions lora;  // r 32, alpha 16 on q,k,v,o
+  lora.dropout = 0;
+  model->EnableLora(lora);
+  model->to(device, dtype);
+  models::ValueHead value_head(config.hidden_size);
+  value_head->to(device, dtype);
+  models::ActionScorer scorer(model, value_head, models::ScoreNormalisation::kTokenMean);
+  scorer.model().eval();
+
+  Rng rng(3);
+  std::vector<models::ScoringRequest> batch;
+  for (int b = 0; b < envs; ++b) {
+    models::ScoringRequest r;
+    const int len = prompt_tokens + rng.UniformInt(-prompt_tokens / 10, prompt_tokens / 10);
+    for (int t = 0; t < len; ++t)
+      r.prompt.push_back(static_cast<int32_t>(rng.Uniform(config.vocab_size)));
+    std::vector<std::vector<int32_t>> group_prefix(groups);
+    for (auto& g : group_prefix) {
+      const int m = std::max(1, cand_tokens - 2 + rng.UniformInt(-2, 2));
+      for (int j = 0; j < m; ++j) g.push_back(static_cast<int32_t>(rng.Uniform(config.vocab_size)));
+    }
+    for (int k = 0; k < candidates; ++k) {
+      std::vector<int32_t> c = groups > 0 ? group_prefix[k % groups] : std::vector<int32_t>{};
+      const int m = groups > 0 ? 2 : std::max(1, cand_tokens + rng.UniformInt(-2, 2));
+      for (int j = 0; j < m; ++j) c.push_back(static_cast<int32_t>(rng.Uniform(config.vocab_size)));
+      r.candidates.push_back(c);
+    }
+    batch.push_back(r);
+  }
+  torch::NoGradGuard no_grad;
+  model->MergeLora();  // acting path
+  struct Timing {
+    double seconds_per_step = 0;
+    double tokens_per_s = 0;
+    int64_t tokens = 0;
+    double peak_rss_mib = 0;
+  };
+  auto time_mode = [&](models::ScoringMode mode) -> absl::StatusOr<Timing> {
+    auto warm = scorer.Score(batch, mode);
+    if (!warm.ok()) return warm.status();
+    if (device.is_cuda()) torch::cuda::synchronize();
+    const auto start = std::chrono::steady_clock::now();
+    int64_t tokens = 0;
+    for (int i = 0; i < p.GetInt("repeats"); ++i) {
+      auto out = scorer.Score(batch, mode);
+      if (!out.ok()) return out.status();
+      tokens += out->tokens_processed;
+    }
+    if (device.is_cuda()) torch::cuda::synchronize();
+    const double s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    return Timing{s / p.GetInt("repeats"), tokens / s, tokens / p.GetInt("repeats"),
+                  PeakResidentMiB()};
+  };
+  auto trie = time_mode(models::ScoringMode::kTrie);
+  if (!trie.ok()) return Fail(trie.status());
+  auto shared = time_mode(models::ScoringMode::kShared);
+  if (!shared.ok()) return Fail(shared.status());
+  json out = {{"shape", shape},
+              {"device", p.GetString("device")},
+              {"dtype", p.GetString("dtype")},
+              {"threads", torch::get_num_threads()},
+              {"params", params},
+              {"workload",
+               {{"envs", envs},
+                {"prompt_tokens", prompt_tokens},
+                {"candidates", candidates},
+                {"candidate_tokens", cand_tokens},
+                {"prefix_groups", groups}}},
+              {"trie",
+               {{"seconds_per_step", trie->seconds_per_step},
+                {"tokens_per_step", trie->tokens},
+                {"decoder_tokens_per_s", trie->tokens_per_s},
+                {"peak_rss_mib", trie->peak_rss_mib}}},
+              {"speedup_trie_over_shared", shared->seconds_per_step / trie->seconds_per_step},
+              {"shared",
+               {{"seconds_per_step", shared->seconds_per_step},
+                {"tokens_per_step", shared->tokens},
+                {"decoder_tokens_per_s", shared->tokens_per_s},
+                {"peak_rss_mib", shared->peak_rss_mib}}}};
+  if (!p.GetBool("skip-naive")) {
+    auto naive = time_mode(models::ScoringMode::kNaive);
+    if (!naive.ok()) return Fail(naive.status());
+    out["naive"] = {{"seconds_per_step", naive->seconds_per_step},
+                    {"tokens_per_step", naive->tokens},
+                    {"decoder_tokens_per_s", naive->tokens_per_s},
+                    {"peak_rss_mib", naive->peak_rss_mib}};
+    out["speedup_shared_over_naive"] = naive->seconds_per_step / shared->seconds_per_step;
+    out["speedup_trie_over_naive"] = naive->seconds_per_step / trie->seconds_per_step;
+    // The modes must agree (invariant 1): max |delta log p| over every candidate token.
+    auto a = scorer.Score(batch, models::ScoringMode::kShared);
+    auto t = scorer.Score(batch, models::ScoringMode::kTrie);
+    auto b = scorer.Score(batch, models::ScoringMode::kNaive);
+    if (!a.ok() || !b.ok() || !t.ok())
+      return Fail(!a.ok() ? a.status() : !t.ok() ? t.status() : b.status());
+    out["max_abs_token_logprob_diff"] =
+        (a->token_logprobs - b->token_logprobs).abs().max().to(torch::kCPU).item<double>();
+    out["max_abs_token_logprob_diff_trie"] =
+        (t->token_logprobs - b->token_logprobs).abs().max().to(torch::kCPU).item<double>();
+  }
+  if (p.GetInt("ppo-steps") > 0) {
+    PpoUpdateBench b{static_cast<int>(p.GetInt("ppo-steps")),
+                     static_cast<int>(p.GetInt("ppo-epochs")),
+                     static_cast<int>(p.GetInt("ppo-minibatch")),
+                     static_cast<int>(p.GetInt("ppo-microbatch")),
+                     p.GetString("backend"),
+                     static_cast<int>(p.GetInt("store-port"))};
+    if (b.epochs < 1 || b.minibatch < 1 || b.microbatch < 1) {
+      return Fail(absl::InvalidArgumentError(
+          "--ppo-epochs, --ppo-minibatch, --ppo-microbatch must be >= 1"));
+    }
+    torch::AutoGradMode grad(true);
+    model->UnmergeLora();
+    auto ppo = TimePpoUpdate(scorer, value_head, batch, b, device);
+    if (!ppo.ok()) return Fail(ppo.status());
+    out["ppo_update"] = *ppo;
+  }
+  if (p.GetBool("json")) {
+    std::cout << out.dump(1) << "\n";
+    return 0;
+  }
+  std::cout << out.dump(1) << "\n";
+  return 0;
+}
+
+}  // namespace viper::bench

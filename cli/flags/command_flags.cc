@@ -1,0 +1,95 @@
+#include <algorithm>
+#include <cstdio>
+#include <iostream>
+
+#include <torch/torch.h>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "cli/flags/command_flags.h"
+
+namespace viper::cli {
+
+void AddThreadsFlag(ArgParser& parser) {
+  parser.AddInt("threads", 1, "torch threads (1: tiny models gain nothing from more, and spin-waiting threads collapse on a busy machine)");
+}
+
+void ApplyThreadsFlag(const ArgParser& parser) {
+  torch::set_num_threads(static_cast<int>(std::max<int64_t>(1, parser.GetInt("threads"))));
+}
+
+void AddEnvFlags(ArgParser& parser) {
+  parser.AddString("config", "", "YAML config file (its env: section)");
+  parser.AddString("seed", "", "game generation seed (non-negative integer; default 20250101)");
+  parser.AddInt("episode-cap", 0, "steps per episode before it ends (default 30)");
+  parser.AddInt("image-size", 0, "frame width and height in pixels (default 300)");
+  parser.AddString("data-version", "", "ALFWorld grammar: 2.1.1 (put O in/on R) or 2.1.3 (move O to R)");
+}
+
+absl::StatusOr<env::EnvOptions> EnvOptionsFromFlags(const ArgParser& parser) {
+  env::EnvOptions options;
+  if (!parser.GetString("config").empty()) {
+    auto loaded = env::LoadEnvOptions(parser.GetString("config"));
+    if (!loaded.ok()) return loaded.status();
+    options = *loaded;
+  }
+  if (parser.IsSet("seed")) {
+    const std::string& s = parser.GetString("seed");
+    uint64_t seed = 0;
+    if (s.empty() || s[0] == '-' || !absl::SimpleAtoi(s, &seed)) {
+      return absl::InvalidArgumentError(absl::StrCat("--seed must be a non-negative integer, got '", s, "'"));
+    }
+    options.seed = seed;
+  }
+  if (parser.IsSet("episode-cap")) options.episode_cap = static_cast<int>(parser.GetInt("episode-cap"));
+  if (parser.IsSet("image-size")) options.image_size = static_cast<int>(parser.GetInt("image-size"));
+  if (parser.IsSet("data-version")) {
+    auto v = env::ParseDataVersion(parser.GetString("data-version"));
+    if (!v.ok()) return v.status();
+    options.data_version = *v;
+  }
+  if (absl::Status s = options.Validate(); !s.ok()) return s;
+  return options;
+}
+
+void AddCaptionServerFlags(ArgParser& p) {
+  p.AddInt("max-batch", 16, "images per model call");
+  p.AddInt("max-wait-ms", 8, "wait after the first queued image before running a partial batch (8: 16 closed-loop clients refill a batch within it on 2 busy cores; 3 ms left batches part-empty)");
+  p.AddInt("queue", 256, "queued images before RESOURCE_EXHAUSTED");
+  p.AddInt("cache", 16384, "captions kept in the LRU cache (0 = off)");
+}
+
+absl::StatusOr<captioner_service::CaptionServerOptions> CaptionServerOptionsFromFlags(const ArgParser& p) {
+  captioner_service::CaptionServerOptions o;
+  o.max_batch = static_cast<int>(p.GetInt("max-batch"));
+  o.max_wait = absl::Milliseconds(p.GetInt("max-wait-ms"));
+  o.max_queued_images = static_cast<int>(p.GetInt("queue"));
+  o.cache_capacity = static_cast<size_t>(std::max<int64_t>(0, p.GetInt("cache")));
+  if (absl::Status s = o.Validate(); !s.ok()) return s;
+  return o;
+}
+
+bool ParseOrExit(ArgParser& parser, const Args& args, int* exit_code) {
+  absl::Status s = parser.Parse(args);
+  if (!s.ok()) {
+    std::fprintf(stderr, "viper: %s\n", std::string(s.message()).c_str());
+    *exit_code = 2;
+    return false;
+  }
+  if (parser.help_requested()) {
+    std::cout << parser.Usage();
+    *exit_code = 0;
+    return false;
+  }
+  return true;
+}
+
+int Fail(const absl::Status& status) {
+  std::fprintf(stderr, "viper: %s\n", std::string(status.message()).c_str());
+  return status.code() == absl::StatusCode::kInvalidArgument || status.code() == absl::StatusCode::kOutOfRange ||
+                 status.code() == absl::StatusCode::kNotFound
+             ? 2
+             : 1;
+}
+
+}  // namespace viper::cli

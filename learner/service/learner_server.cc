@@ -1,0 +1,207 @@
+#include "learner/service/learner_server.h"
+
+#include <utility>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "common/grpc/grpc_auth.h"
+#include "grpcpp/security/server_credentials.h"
+#include "grpcpp/server_builder.h"
+#include "protocol/episode_codec.h"
+
+namespace viper::learner {
+namespace {
+
+grpc::Status ToGrpc(const absl::Status& status) {
+  if (status.ok()) return grpc::Status::OK;
+  // absl and gRPC share the canonical code numbering.
+  return grpc::Status(static_cast<grpc::StatusCode>(status.code()), std::string(status.message()));
+}
+
+v1::Ack::Status protocol::ToProto(AckStatus status) {
+  switch (status) {
+    case AckStatus::kAccepted:
+      return v1::Ack::ACCEPTED;
+    case AckStatus::kDuplicate:
+      return v1::Ack::DUPLICATE;
+    case AckStatus::kRejected:
+      return v1::Ack::REJECTED;
+  }
+  return v1::Ack::REJECTED;
+}
+
+absl::Status CheckProtocol(uint32_t version) {
+  if (version != protocol::kLearnerProtocolVersion) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("protocol_version must be ", protocol::kLearnerProtocolVersion, ", got ", version));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status LearnerServerOptions::Validate() const {
+  if (intake == nullptr || publisher == nullptr) {
+    return absl::InvalidArgumentError("LearnerServerOptions needs an intake and a publisher");
+  }
+  if (max_receive_message_bytes < 1024 || max_send_message_bytes < 1024) {
+    return absl::InvalidArgumentError("max_receive/send_message_bytes must be >= 1024");
+  }
+  if (weights_chunk_bytes < 1 || weights_chunk_bytes > protocol::kMaxWeightsChunkBytes) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("weights_chunk_bytes must be 1..", protocol::kMaxWeightsChunkBytes));
+  }
+  // A chunk plus its name/shape must fit the send limit, or every stream would fail.
+  if (static_cast<size_t>(max_send_message_bytes) < weights_chunk_bytes + 64 * 1024) {
+    return absl::InvalidArgumentError(
+        "max_send_message_bytes must exceed weights_chunk_bytes by at least 64 KiB");
+  }
+  if (max_episodes_per_request < 1 || max_watchers < 1) {
+    return absl::InvalidArgumentError("max_episodes_per_request and max_watchers must be >= 1");
+  }
+  if (shutdown_grace < absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("shutdown_grace must not be negative");
+  }
+  for (char c : auth_token) {
+    // The token travels in a header, where spaces and control characters do not survive.
+    if (c < 0x21 || c > 0x7e) {
+      return absl::InvalidArgumentError("auth_token must be printable ASCII without spaces");
+    }
+  }
+  return absl::OkStatus();
+}
+
+LearnerServiceImpl::LearnerServiceImpl(const LearnerServerOptions& options) : options_(options) {}
+
+absl::Status LearnerServiceImpl::DoSubmit(const grpc::ServerContext& context,
+                                          const v1::SubmitRequest& request,
+                                          v1::SubmitResponse& response) {
+  if (absl::Status s = CheckBearerToken(context, options_.auth_token); !s.ok()) return s;
+  if (draining_.load()) return absl::UnavailableError("learner is shutting down");
+  if (absl::Status s = CheckProtocol(request.protocol_version()); !s.ok()) return s;
+  if (request.episodes_size() > options_.max_episodes_per_request) {
+    return absl::InvalidArgumentError(absl::StrCat("episodes has ", request.episodes_size(),
+                                                   " entries (max ",
+                                                   options_.max_episodes_per_request, ")"));
+  }
+  std::vector<protocol::Episode> episodes;
+  episodes.reserve(request.episodes_size());
+  for (const v1::Episode& e : request.episodes()) episodes.push_back(protocol::FromProto(e));
+  absl::StatusOr<std::vector<EpisodeAck>> acks = options_.intake->Accept(std::move(episodes));
+  if (!acks.ok()) {
+    // Nothing of this request was stored: the client must resend, so say "try again".
+    return absl::UnavailableError(absl::StrCat("cannot store episodes: ", acks.status().message()));
+  }
+  response.mutable_acks()->Reserve(static_cast<int>(acks->size()));
+  for (EpisodeAck& a : *acks) {
+    v1::Ack* out = response.add_acks();
+    protocol::ToProto(a.id, out->mutable_id());
+    out->set_status(protocol::ToProto(a.status));
+    if (a.status == AckStatus::kRejected) out->set_reason(std::move(a.reason));
+  }
+  return absl::OkStatus();
+}
+
+grpc::Status LearnerServiceImpl::SubmitEpisodes(grpc::ServerContext* context,
+                                                const v1::SubmitRequest* request,
+                                                v1::SubmitResponse* response) {
+  return ToGrpc(DoSubmit(*context, *request, *response));
+}
+
+grpc::Status LearnerServiceImpl::WatchWeights(grpc::ServerContext* context,
+                                              const v1::WatchRequest* request,
+                                              grpc::ServerWriter<v1::WeightsChunk>* writer) {
+  if (absl::Status s = CheckBearerToken(*context, options_.auth_token); !s.ok()) return ToGrpc(s);
+  if (draining_.load()) return ToGrpc(absl::UnavailableError("learner is shutting down"));
+  if (absl::Status s = CheckProtocol(request->protocol_version()); !s.ok()) return ToGrpc(s);
+  if (!request->actor_id().empty()) {
+    if (absl::Status s = protocol::ValidateActorId(request->actor_id(), "actor_id"); !s.ok()) {
+      return ToGrpc(s);
+    }
+  }
+  // Each stream holds a gRPC thread for its whole life; bound them so actors cannot starve
+  // SubmitEpisodes of threads.
+  if (watchers_.fetch_add(1) >= options_.max_watchers) {
+    watchers_.fetch_sub(1);
+    return ToGrpc(absl::ResourceExhaustedError(
+        absl::StrCat("too many weight watchers (max ", options_.max_watchers, ")")));
+  }
+  struct Release {
+    std::atomic<int>* n;
+    ~Release() { n->fetch_sub(1); }
+  } release{&watchers_};
+
+  int64_t have = request->have_version();
+  const auto stop = [&] { return draining_.load() || context->IsCancelled(); };
+  while (true) {
+    std::shared_ptr<const protocol::WeightSet> set =
+        options_.publisher->WaitNewer(have, absl::InfiniteFuture(), stop);
+    if (set == nullptr) {
+      if (context->IsCancelled()) return grpc::Status::CANCELLED;
+      return grpc::Status::OK;  // draining or publisher closed: a clean end of stream
+    }
+    const bool sent = protocol::ForEachWeightsChunk(
+        *set, options_.weights_chunk_bytes,
+        [&](const v1::WeightsChunk& chunk) { return !stop() && writer->Write(chunk); });
+    // A failed Write means the client went away; nothing more to do for it.
+    if (!sent) return context->IsCancelled() ? grpc::Status::CANCELLED : grpc::Status::OK;
+    have = set->version;
+  }
+}
+
+grpc::Status LearnerServiceImpl::Health(grpc::ServerContext* context,
+                                        const v1::HealthRequest* /*request*/,
+                                        v1::HealthResponse* response) {
+  if (absl::Status s = CheckBearerToken(*context, options_.auth_token); !s.ok()) return ToGrpc(s);
+  const IntakeCounters c = options_.intake->counters();
+  response->set_serving(!draining_.load());
+  response->set_weights_version(options_.publisher->current_version());
+  response->set_episodes_accepted(c.accepted);
+  response->set_episodes_duplicate(c.duplicates);
+  response->set_episodes_rejected(c.rejected);
+  response->set_episodes_pending(c.pending);
+  response->set_watchers(watchers_.load());
+  return grpc::Status::OK;
+}
+
+absl::StatusOr<std::unique_ptr<LearnerServer>> LearnerServer::Start(
+    const LearnerServerOptions& options) {
+  if (absl::Status s = options.Validate(); !s.ok()) return s;
+  std::unique_ptr<LearnerServer> server(new LearnerServer());
+  server->options_ = options;
+  server->service_ = std::make_unique<LearnerServiceImpl>(options);
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(options.address, grpc::InsecureServerCredentials(), &server->port_);
+  builder.SetMaxReceiveMessageSize(options.max_receive_message_bytes);
+  builder.SetMaxSendMessageSize(options.max_send_message_bytes);
+  // Weight watchers send keepalive pings on their idle streams (see actor/learner_client.h);
+  // gRPC's default would answer them with GOAWAY "too_many_pings".
+  builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000);
+  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  builder.RegisterService(server->service_.get());
+  server->server_ = builder.BuildAndStart();
+  if (server->server_ == nullptr || server->port_ == 0) {
+    return absl::UnavailableError(absl::StrCat("cannot listen on ", options.address));
+  }
+  return server;
+}
+
+LearnerServer::~LearnerServer() { Shutdown(); }
+
+void LearnerServer::Shutdown() {
+  absl::MutexLock lock(&shutdown_mu_);
+  if (shut_down_ || server_ == nullptr) return;  // null: Start failed before serving
+  shut_down_ = true;
+  // Draining first ends the weight streams, which would otherwise keep Shutdown waiting for the
+  // whole grace period.
+  service_->StartDraining();
+  server_->Shutdown(absl::ToChronoTime(absl::Now() + options_.shutdown_grace));
+  server_->Wait();
+}
+
+absl::StatusOr<std::unique_ptr<LearnerServer>> StartLearnerServer(
+    const LearnerServerOptions& options) {
+  return LearnerServer::Start(options);
+}
+
+}  // namespace viper::learner
