@@ -58,157 +58,307 @@ class TimedChooser final : public agent::ActionChooser {
   Histogram* h_;
 };
 
-}  // namespace
+void SayProgress(const ActorProcessOptions& o, const std::string& line) {
+  if (o.progress) o.progress(line);
+}
 
-absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) {
-  auto say = [&](const std::string& s) { if (o.progress) o.progress(s); };
-  torch::set_num_threads(c.threads);
-  const std::string actor_id = absl::StrCat("actor-", o.index);
-  uint64_t incarnation = o.incarnation;
-  if (incarnation == 0) {
-    std::random_device rd;
-    incarnation = MixSeed((static_cast<uint64_t>(rd()) << 32) ^ rd(),
-                          std::chrono::system_clock::now().time_since_epoch().count()) | 1;
-  }
+// New at every start unless given (so the episode sequence numbers can restart at 0): time and the
+// random device, made odd so it is never the 0 that means "draw one".
+uint64_t IncarnationOf(const ActorProcessOptions& o) {
+  if (o.incarnation != 0) return o.incarnation;
+  std::random_device rd;
+  return MixSeed((static_cast<uint64_t>(rd()) << 32) ^ rd(),
+                 std::chrono::system_clock::now().time_since_epoch().count()) | 1;
+}
 
+// The actor's metric families and the /metrics server that exposes them (null without a port).
+struct ActorMetrics {
   MetricsRegistry registry;
-  VIPER_ASSIGN_OR_RETURN(auto* steps_f, registry.AddCounter("viper_actor_env_steps_total", "Environment steps."));
-  VIPER_ASSIGN_OR_RETURN(auto* episodes_f, registry.AddCounter("viper_actor_episodes_total",
-                                                               "Finished episodes by task type and result.", {"task", "won"}));
-  VIPER_ASSIGN_OR_RETURN(auto* version_f, registry.AddGauge("viper_actor_policy_version", "LoRA version acting now."));
-  VIPER_ASSIGN_OR_RETURN(auto* outbox_f, registry.AddGauge("viper_actor_outbox_episodes", "Episodes not yet acknowledged."));
-  VIPER_ASSIGN_OR_RETURN(auto* caption_f, registry.AddHistogram("viper_actor_caption_seconds",
-                                                                "One batched describe call (all envs).",
-                                                                ExponentialBuckets(0.0005, 2, 16)));
-  VIPER_ASSIGN_OR_RETURN(auto* score_f, registry.AddHistogram("viper_actor_scoring_seconds",
-                                                              "One batched scoring pass (all envs).",
-                                                              ExponentialBuckets(0.0005, 2, 16)));
+  CounterFamily* steps = nullptr;
+  CounterFamily* episodes = nullptr;
+  GaugeFamily* version = nullptr;
+  GaugeFamily* outbox = nullptr;
+  HistogramFamily* caption = nullptr;
+  HistogramFamily* scoring = nullptr;
   std::unique_ptr<MetricsHttpServer> http;
+};
+
+absl::Status RegisterMetrics(ActorMetrics* m) {
+  MetricsRegistry& r = m->registry;
+  VIPER_ASSIGN_OR_RETURN(m->steps, r.AddCounter("viper_actor_env_steps_total", "Environment steps."));
+  VIPER_ASSIGN_OR_RETURN(m->episodes, r.AddCounter("viper_actor_episodes_total",
+                                                   "Finished episodes by task type and result.", {"task", "won"}));
+  VIPER_ASSIGN_OR_RETURN(m->version, r.AddGauge("viper_actor_policy_version", "LoRA version acting now."));
+  VIPER_ASSIGN_OR_RETURN(m->outbox, r.AddGauge("viper_actor_outbox_episodes", "Episodes not yet acknowledged."));
+  VIPER_ASSIGN_OR_RETURN(m->caption, r.AddHistogram("viper_actor_caption_seconds",
+                                                    "One batched describe call (all envs).",
+                                                    ExponentialBuckets(0.0005, 2, 16)));
+  VIPER_ASSIGN_OR_RETURN(m->scoring, r.AddHistogram("viper_actor_scoring_seconds",
+                                                    "One batched scoring pass (all envs).",
+                                                    ExponentialBuckets(0.0005, 2, 16)));
+  return absl::OkStatus();
+}
+
+// On options.metrics_port, else actors.metrics_port_base + index; not at all when neither is set.
+absl::Status ServeMetrics(const config::RunConfig& c, const ActorProcessOptions& o, ActorMetrics* m) {
   const int metrics_port = o.metrics_port > 0 ? o.metrics_port
                            : c.actor_metrics_port_base > 0 ? c.actor_metrics_port_base + o.index
                                                            : 0;
   if (metrics_port > 0) {
-    VIPER_ASSIGN_OR_RETURN(http, MetricsHttpServer::Start(&registry, absl::StrCat(c.bind_host, ":", metrics_port)));
+    VIPER_ASSIGN_OR_RETURN(m->http,
+                           MetricsHttpServer::Start(&m->registry, absl::StrCat(c.bind_host, ":", metrics_port)));
   }
+  return absl::OkStatus();
+}
 
+// Base + initial LoRA; the learner's weights replace the LoRA before the first step.
+absl::StatusOr<std::unique_ptr<agent::Policy>> LoadPolicy(const config::RunConfig& c) {
   agent::PolicyOptions po;
-  po.normalisation = c.normalisation == "sum" ? models::ScoreNormalisation::kSum : models::ScoreNormalisation::kTokenMean;
+  po.normalisation =
+      c.normalisation == "sum" ? models::ScoreNormalisation::kSum : models::ScoreNormalisation::kTokenMean;
   po.temperature = c.temperature;
   VIPER_ASSIGN_OR_RETURN(po.device, models::ParseAvailableDevice(c.device));
   VIPER_ASSIGN_OR_RETURN(po.dtype, models::ParseDtype(c.dtype));
-  VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));
+  return agent::Policy::Load(c.policy_base, c.policy_init, po);
+}
 
-  auto channel = CreateLearnerChannel(absl::StrCat(c.learner_host, ":", c.learner_port));
-  WeightWatcherOptions wo;
-  wo.auth_token = c.auth_token;
-  wo.actor_id = actor_id;
-  wo.log = [&](absl::string_view l) { say(absl::StrCat(actor_id, ": ", l)); };
-  WeightWatcher watcher(channel, wo);
-  EpisodeOutboxOptions oo;
-  oo.auth_token = c.auth_token;
-  oo.log = wo.log;
-  EpisodeOutbox outbox(channel, oo);
+// The two streams to the learner on one channel: weights in, episodes out.
+struct LearnerLink {
+  using Log = std::function<void(absl::string_view)>;
 
-  VIPER_ASSIGN_OR_RETURN(auto first, watcher.WaitForVersion(0, absl::Minutes(5)));
+  LearnerLink(const config::RunConfig& c, const std::string& actor_id, const Log& log)
+      : channel(CreateLearnerChannel(absl::StrCat(c.learner_host, ":", c.learner_port))),
+        watcher(channel, WatcherOptions(c, actor_id, log)),
+        outbox(channel, OutboxOptions(c, log)) {}
+
+  // Gives the queued episodes up to 10 s to be acknowledged, then ends both streams.
+  void Close() {
+    (void)outbox.Flush(absl::Seconds(10));
+    outbox.Stop();
+    watcher.Stop();
+  }
+
+  std::shared_ptr<grpc::Channel> channel;
+  WeightWatcher watcher;
+  EpisodeOutbox outbox;
+
+ private:
+  static WeightWatcherOptions WatcherOptions(const config::RunConfig& c, const std::string& actor_id, const Log& log) {
+    WeightWatcherOptions wo;
+    wo.auth_token = c.auth_token;
+    wo.actor_id = actor_id;
+    wo.log = log;
+    return wo;
+  }
+  static EpisodeOutboxOptions OutboxOptions(const config::RunConfig& c, const Log& log) {
+    EpisodeOutboxOptions oo;
+    oo.auth_token = c.auth_token;
+    oo.log = log;
+    return oo;
+  }
+};
+
+// Acting starts with the learner's weights, not the initial LoRA: waits up to 5 minutes for the
+// first version and applies it to `policy`.
+absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> WaitForFirstWeights(WeightWatcher* watcher,
+                                                                               agent::Policy* policy) {
+  VIPER_ASSIGN_OR_RETURN(auto first, watcher->WaitForVersion(0, absl::Minutes(5)));
   if (first == nullptr) return absl::DeadlineExceededError("no weights from the learner within 5 minutes");
-  VIPER_RETURN_IF_ERROR(agent::ApplyWeights(policy.get(), *first));
-  int64_t version = first->version;
+  VIPER_RETURN_IF_ERROR(agent::ApplyWeights(policy, *first));
+  return first;
+}
 
+// The describer `c.perception` names, and the captioning client it calls (perception "caption").
+struct Perception {
   std::unique_ptr<captioner_service::CaptionClient> caption_client;
-  std::unique_ptr<agent::Describer> base_describer;
+  std::unique_ptr<agent::Describer> describer;
+};
+
+Perception MakePerception(const config::RunConfig& c) {
+  Perception p;
   if (c.perception == "caption") {
     captioner_service::CaptionClientOptions co;
     co.auth_token = c.auth_token;
     co.max_retries = 20;
     co.deadline = absl::Seconds(120);
-    caption_client = std::make_unique<captioner_service::CaptionClient>(
-        grpc::CreateChannel(absl::StrCat(c.captioner_host, ":", c.captioner_port), grpc::InsecureChannelCredentials()), co);
-    base_describer = agent::MakeServiceDescriber(caption_client.get(), captioner_service::CaptionSettings());
+    p.caption_client = std::make_unique<captioner_service::CaptionClient>(
+        grpc::CreateChannel(absl::StrCat(c.captioner_host, ":", c.captioner_port), grpc::InsecureChannelCredentials()),
+        co);
+    p.describer = agent::MakeServiceDescriber(p.caption_client.get(), captioner_service::CaptionSettings());
   } else if (c.perception == "text_oracle") {
-    base_describer = agent::MakeTextOracleDescriber();
+    p.describer = agent::MakeTextOracleDescriber();
   } else {
-    base_describer = agent::MakeGroundTruthDescriber();
+    p.describer = agent::MakeGroundTruthDescriber();
   }
-  TimedDescriber describer(base_describer.get(), caption_f->Get());
-  agent::PolicyChooser sampler(policy.get(), /*greedy=*/false, MixSeed(c.seed, incarnation));
-  TimedChooser chooser(&sampler, score_f->Get());
+  return p;
+}
 
-  VIPER_ASSIGN_OR_RETURN(env::Split split, env::ParseSplit(c.actor_split));
-  VIPER_ASSIGN_OR_RETURN(auto games, env::GameSet::Create(split, c.env.seed));
-  env::LocalEnvBatch envs(c.envs_per_actor);
+agent::RunnerOptions RunnerOptionsFor(const config::RunConfig& c, const std::string& actor_id, uint64_t incarnation) {
   agent::RunnerOptions ro;
   ro.num_envs = c.envs_per_actor;
   ro.env = c.env;
   ro.actor_id = actor_id;
   ro.incarnation = incarnation;
-  agent::EpisodeRunner runner(&envs, &describer, &chooser, ro);
-  runner.set_policy_version(version);
-  version_f->Get()->Set(static_cast<double>(version));
-  say(absl::StrFormat("%s: incarnation %d, %d envs, perception %s, acting with version %d", actor_id, incarnation,
-                      c.envs_per_actor, c.perception, version));
+  return ro;
+}
 
-  Rng rng(MixSeed(c.seed, incarnation));
-  int64_t started = 0, won = 0, finished = 0, counted_steps = 0, sent_steps_since_version = 0;
-  const int64_t budget = c.ActorStepsPerVersion();
-  const auto t0 = std::chrono::steady_clock::now();
-  auto stopping = [&] { return o.stop != nullptr && o.stop->load(); };
-  absl::Status run = runner.Run(
-      [&]() -> std::optional<agent::GameRef> {
-        if (stopping() || (o.max_episodes > 0 && started >= o.max_episodes)) return std::nullopt;
-        ++started;
-        return agent::GameRef{split, static_cast<int>(rng.Uniform(games.size()))};
-      },
-      [&](protocol::Episode e) -> absl::Status {
-        ++finished;
-        won += e.won;
-        // Only episodes the learner can still use count towards this version's share; with
-        // max_policy_lag 0 an episode begun under the previous version does not.
-        if (version - e.policy_version <= c.max_policy_lag) sent_steps_since_version += static_cast<int64_t>(e.steps.size());
-        episodes_f->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
-        // Backpressure: a full outbox (learner away) pauses acting instead of dropping episodes.
-        while (true) {
-          absl::Status s = outbox.Push(std::move(e), absl::Seconds(1));
-          if (s.ok()) break;
-          if (!absl::IsResourceExhausted(s)) return s;
-          if (stopping()) return absl::OkStatus();
-        }
-        outbox_f->Get()->Set(static_cast<double>(outbox.queued()));
-        if (finished % 10 == 0) {
-          const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-          say(absl::StrFormat("%s: %d episodes, success %.2f, %.1f steps/s, version %d, outbox %d", actor_id, finished,
-                              static_cast<double>(won) / finished, runner.env_steps() / secs, version, outbox.queued()));
-        }
-        return absl::OkStatus();
-      },
-      [&]() {
-        steps_f->Get()->Increment(static_cast<double>(runner.env_steps() - counted_steps));
-        counted_steps = runner.env_steps();
-        // Pacing: once this actor has sent its share of steps since the last version, wait for the
-        // learner's next one (counting sent steps, not taken ones: the learner only sees finished
-        // episodes, so waiting on unfinished ones would stall everybody).
-        while (budget > 0 && sent_steps_since_version >= budget && !stopping() &&
-               watcher.latest_version() <= version) {
-          (void)watcher.WaitForVersion(version + 1, absl::Milliseconds(500));
-        }
-        if (watcher.latest_version() > version) {
-          auto latest = watcher.Latest();
-          if (latest != nullptr && latest->version > version) {
-            if (absl::Status s = agent::ApplyWeights(policy.get(), *latest); !s.ok()) {
-              say(absl::StrCat(actor_id, ": refusing weights version ", latest->version, ": ", s.message()));
-            } else {
-              version = latest->version;
-              sent_steps_since_version = 0;
-              runner.set_policy_version(version);
-              version_f->Get()->Set(static_cast<double>(version));
-            }
-          }
-        }
-        return !stopping();
-      });
-  (void)outbox.Flush(absl::Seconds(10));
-  outbox.Stop();
-  watcher.Stop();
-  say(absl::StrFormat("%s: stopped after %d episodes (%d env steps)", actor_id, finished, runner.env_steps()));
+// EpisodeRunner::Run's three callbacks and the state they share: which game comes next, where a
+// finished episode goes, and what happens between batched steps (step count, pacing, new weights).
+class ActingLoop {
+ public:
+  struct Parts {  // all owned by RunActor
+    const config::RunConfig& config;
+    const ActorProcessOptions& options;
+    const std::string& actor_id;
+    agent::Policy* policy;
+    LearnerLink* learner;
+    agent::EpisodeRunner* runner;
+    ActorMetrics* metrics;
+  };
+
+  // `version`: the one `policy` holds and the runner stamps now.
+  ActingLoop(const Parts& parts, env::Split split, int num_games, uint64_t seed, int64_t version)
+      : p_(parts),
+        split_(split),
+        num_games_(num_games),
+        rng_(seed),
+        version_(version),
+        budget_(parts.config.ActorStepsPerVersion()) {}
+
+  // Until options.max_episodes were started and have finished, options.stop is set, or a callback
+  // fails.
+  absl::Status Run() {
+    t0_ = std::chrono::steady_clock::now();
+    return p_.runner->Run([this] { return NextGame(); },
+                          [this](protocol::Episode e) { return OnEpisode(std::move(e)); },
+                          [this] { return BetweenSteps(); });
+  }
+
+  int64_t finished() const { return finished_; }
+
+ private:
+  bool stopping() const { return p_.options.stop != nullptr && p_.options.stop->load(); }
+
+  std::optional<agent::GameRef> NextGame() {
+    if (stopping() || (p_.options.max_episodes > 0 && started_ >= p_.options.max_episodes)) return std::nullopt;
+    ++started_;
+    return agent::GameRef{split_, static_cast<int>(rng_.Uniform(num_games_))};
+  }
+
+  absl::Status OnEpisode(protocol::Episode e);
+  void LogProgress() const;
+  bool BetweenSteps();
+  void WaitForStepBudget();
+  void RefreshWeights();
+
+  const Parts p_;
+  const env::Split split_;
+  const int num_games_;
+  Rng rng_;  // picks the games
+  int64_t version_;
+  int64_t started_ = 0, won_ = 0, finished_ = 0, counted_steps_ = 0, sent_steps_since_version_ = 0;
+  const int64_t budget_;  // steps to send per version; <= 0: no pacing
+  std::chrono::steady_clock::time_point t0_;
+};
+
+absl::Status ActingLoop::OnEpisode(protocol::Episode e) {
+  ++finished_;
+  won_ += e.won;
+  // Only episodes the learner can still use count towards this version's share; with
+  // max_policy_lag 0 an episode begun under the previous version does not.
+  if (version_ - e.policy_version <= p_.config.max_policy_lag) {
+    sent_steps_since_version_ += static_cast<int64_t>(e.steps.size());
+  }
+  p_.metrics->episodes->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
+  // Backpressure: a full outbox (learner away) pauses acting instead of dropping episodes. Each
+  // try pushes a copy: Push takes its episode by value, so a refused one is gone.
+  while (true) {
+    absl::Status s = p_.learner->outbox.Push(e, absl::Seconds(1));
+    if (s.ok()) break;
+    if (!absl::IsResourceExhausted(s)) return s;
+    if (stopping()) return absl::OkStatus();
+  }
+  p_.metrics->outbox->Get()->Set(static_cast<double>(p_.learner->outbox.queued()));
+  if (finished_ % 10 == 0) LogProgress();
+  return absl::OkStatus();
+}
+
+void ActingLoop::LogProgress() const {
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0_).count();
+  SayProgress(p_.options, absl::StrFormat("%s: %d episodes, success %.2f, %.1f steps/s, version %d, outbox %d",
+                                          p_.actor_id, finished_, static_cast<double>(won_) / finished_,
+                                          p_.runner->env_steps() / secs, version_, p_.learner->outbox.queued()));
+}
+
+bool ActingLoop::BetweenSteps() {
+  p_.metrics->steps->Get()->Increment(static_cast<double>(p_.runner->env_steps() - counted_steps_));
+  counted_steps_ = p_.runner->env_steps();
+  WaitForStepBudget();
+  RefreshWeights();
+  return !stopping();
+}
+
+void ActingLoop::WaitForStepBudget() {
+  // Pacing: once this actor has sent its share of steps since the last version, wait for the
+  // learner's next one (counting sent steps, not taken ones: the learner only sees finished
+  // episodes, so waiting on unfinished ones would stall everybody).
+  WeightWatcher& watcher = p_.learner->watcher;
+  while (budget_ > 0 && sent_steps_since_version_ >= budget_ && !stopping() && watcher.latest_version() <= version_) {
+    (void)watcher.WaitForVersion(version_ + 1, absl::Milliseconds(500));
+  }
+}
+
+// Swaps in the newest weights, if newer than the acting ones; weights that fail to apply are
+// logged and skipped, and acting goes on with the current ones.
+void ActingLoop::RefreshWeights() {
+  WeightWatcher& watcher = p_.learner->watcher;
+  if (watcher.latest_version() <= version_) return;
+  auto latest = watcher.Latest();
+  if (latest == nullptr || latest->version <= version_) return;
+  if (absl::Status s = agent::ApplyWeights(p_.policy, *latest); !s.ok()) {
+    SayProgress(p_.options,
+                absl::StrCat(p_.actor_id, ": refusing weights version ", latest->version, ": ", s.message()));
+    return;
+  }
+  version_ = latest->version;
+  sent_steps_since_version_ = 0;
+  p_.runner->set_policy_version(version_);
+  p_.metrics->version->Get()->Set(static_cast<double>(version_));
+}
+
+}  // namespace
+
+absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) {
+  torch::set_num_threads(c.threads);
+  const std::string actor_id = absl::StrCat("actor-", o.index);
+  const uint64_t incarnation = IncarnationOf(o);
+  ActorMetrics metrics;
+  VIPER_RETURN_IF_ERROR(RegisterMetrics(&metrics));
+  VIPER_RETURN_IF_ERROR(ServeMetrics(c, o, &metrics));
+  VIPER_ASSIGN_OR_RETURN(auto policy, LoadPolicy(c));
+  LearnerLink learner(c, actor_id, [&](absl::string_view l) { SayProgress(o, absl::StrCat(actor_id, ": ", l)); });
+  VIPER_ASSIGN_OR_RETURN(auto first, WaitForFirstWeights(&learner.watcher, policy.get()));
+  const int64_t version = first->version;
+
+  Perception perception = MakePerception(c);
+  TimedDescriber describer(perception.describer.get(), metrics.caption->Get());
+  agent::PolicyChooser sampler(policy.get(), /*greedy=*/false, MixSeed(c.seed, incarnation));
+  TimedChooser chooser(&sampler, metrics.scoring->Get());
+  VIPER_ASSIGN_OR_RETURN(env::Split split, env::ParseSplit(c.actor_split));
+  VIPER_ASSIGN_OR_RETURN(auto games, env::GameSet::Create(split, c.env.seed));
+  env::LocalEnvBatch envs(c.envs_per_actor);
+  agent::EpisodeRunner runner(&envs, &describer, &chooser, RunnerOptionsFor(c, actor_id, incarnation));
+  runner.set_policy_version(version);
+  metrics.version->Get()->Set(static_cast<double>(version));
+  SayProgress(o, absl::StrFormat("%s: incarnation %d, %d envs, perception %s, acting with version %d", actor_id,
+                                 incarnation, c.envs_per_actor, c.perception, version));
+
+  ActingLoop loop({c, o, actor_id, policy.get(), &learner, &runner, &metrics}, split, games.size(),
+                  MixSeed(c.seed, incarnation), version);
+  absl::Status run = loop.Run();
+  learner.Close();
+  SayProgress(o, absl::StrFormat("%s: stopped after %d episodes (%d env steps)", actor_id, loop.finished(),
+                                 runner.env_steps()));
   return run;
 }
 

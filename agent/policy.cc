@@ -1,6 +1,5 @@
 #include "agent/policy.h"
 
-#include <cmath>
 #include <filesystem>
 
 #include "absl/strings/match.h"
@@ -8,6 +7,7 @@
 #include "absl/strings/str_join.h"
 #include "agent/prompt.h"
 #include "common/status_macros.h"
+#include "common/validation.h"
 #include "models/lm/peft_adapter.h"
 
 namespace viper::agent {
@@ -24,7 +24,7 @@ std::string ShapeText(const torch::Tensor& t) { return absl::StrCat("[", absl::S
 absl::StatusOr<std::unique_ptr<Policy>> Policy::Load(const std::string& base_dir, const std::string& adapter_dir,
                                                      const PolicyOptions& options) {
   namespace fs = std::filesystem;
-  if (!(options.temperature > 0) || !std::isfinite(options.temperature)) {
+  if (!IsFinitePositive(options.temperature)) {
     return absl::InvalidArgumentError(absl::StrCat("policy temperature must be a finite number > 0, got ",
                                                    options.temperature));
   }

@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <chrono>
-#include <cmath>
 #include <exception>
 #include <utility>
 
@@ -11,11 +10,10 @@
 #include "absl/strings/str_format.h"
 #include "absl/time/clock.h"
 #include "common/grpc/grpc_auth.h"
+#include "common/grpc/server_setup.h"
 #include "common/hash.h"
 #include "common/status_macros.h"
-#include "grpcpp/resource_quota.h"
-#include "grpcpp/security/server_credentials.h"
-#include "grpcpp/server_builder.h"
+#include "common/validation.h"
 
 namespace viper::captioner_service {
 namespace {
@@ -35,18 +33,6 @@ void HashField(Sha256& h, absl::string_view bytes) {
   const uint64_t n = bytes.size();
   h.Update(&n, sizeof(n));
   h.Update(bytes);
-}
-
-absl::Status CheckPrintable(absl::string_view value, absl::string_view field) {
-  for (size_t k = 0; k < value.size(); ++k) {
-    const unsigned char c = static_cast<unsigned char>(value[k]);
-    if (c < 0x21 || c > 0x7e) {
-      return absl::InvalidArgumentError(absl::StrFormat(
-          "%s has character 0x%02x at position %d (allowed: printable ASCII without spaces)", field,
-          c, k));
-    }
-  }
-  return absl::OkStatus();
 }
 
 absl::Status CheckRange(int64_t value, int64_t lo, int64_t hi, absl::string_view field) {
@@ -91,7 +77,7 @@ absl::Status CaptionServerOptions::Validate() const {
     return absl::InvalidArgumentError("shutdown_grace must not be negative");
   }
   // The token travels in a header, where spaces and control characters do not survive.
-  return CheckPrintable(auth_token, "auth_token");
+  return CheckPrintableToken(auth_token, "auth_token");
 }
 
 absl::StatusOr<CaptionMetrics> CaptionMetrics::Register(MetricsRegistry& registry) {
@@ -528,7 +514,7 @@ absl::StatusOr<CaptionSettings> CaptionService::ParseSettings(
   VIPER_RETURN_IF_ERROR(
       CheckRange(g.num_beams(), 1, options_.max_num_beams, "generation.num_beams"));
   const double penalty = g.repetition_penalty();
-  if (!std::isfinite(penalty) || penalty <= 0 || penalty > 10) {
+  if (!IsFinitePositive(penalty) || penalty > 10) {
     return absl::InvalidArgumentError(
         absl::StrCat("generation.repetition_penalty must be in (0, 10], got ", penalty));
   }
@@ -636,21 +622,16 @@ absl::StatusOr<std::unique_ptr<CaptionServer>> CaptionServer::Start(
                          CaptionMetrics::Register(*server->registry_));
   server->service_ = std::make_unique<CaptionService>(options, std::move(captioner), metrics);
 
-  grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.address, grpc::InsecureServerCredentials(), &server->port_);
-  // Without this a second server on the same port would start silently and share the traffic.
-  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
-  builder.SetMaxReceiveMessageSize(options.max_receive_message_bytes);
-  builder.SetMaxSendMessageSize(options.max_send_message_bytes);
-  grpc::ResourceQuota quota("viper-captioner");
-  quota.SetMaxThreads(options.max_threads);
-  builder.SetResourceQuota(quota);
-  builder.RegisterService(server->service_.get());
-  server->server_ = builder.BuildAndStart();
-  if (server->server_ == nullptr || server->port_ == 0) {
-    server->server_.reset();
-    return absl::UnavailableError(absl::StrCat("cannot listen on '", options.address, "'"));
-  }
+  GrpcServerSetup setup;
+  setup.address = options.address;
+  setup.services = {server->service_.get()};
+  setup.max_receive_message_bytes = options.max_receive_message_bytes;
+  setup.max_send_message_bytes = options.max_send_message_bytes;
+  setup.max_threads = options.max_threads;
+  setup.quota_name = "viper-captioner";
+  VIPER_ASSIGN_OR_RETURN(StartedGrpcServer started, StartGrpcServer(setup));
+  server->server_ = std::move(started.server);
+  server->port_ = started.port;
   if (!options.metrics_address.empty()) {
     absl::StatusOr<std::unique_ptr<MetricsHttpServer>> http =
         MetricsHttpServer::Start(server->registry_, options.metrics_address);

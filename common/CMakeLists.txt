@@ -1,5 +1,6 @@
-# Shared vocabulary of every module (namespace viper): flags, file I/O, hashing, a parallel runner,
-# process statistics, Status macros. Its subfolders: metrics/ (Prometheus) and grpc/ (auth).
+# Shared vocabulary of every module (namespace viper): flags, file I/O (durable writes, fsync, locks,
+# CRC-32C), hashing, a parallel runner, process statistics, Status macros, numeric range predicates
+# (validation.h). Its subfolders: metrics/ (Prometheus) and grpc/ (auth, server start-up).
 add_library(viper_common
   cli_args.cc
   file_io.cc

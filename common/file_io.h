@@ -1,11 +1,14 @@
-// Small whole-file helpers for config and metadata files.
+// Small whole-file helpers for config and metadata files, and the POSIX building blocks of files
+// that must survive a crash (the learner's episode log and checkpoints).
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <string>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 
 namespace viper {
 
@@ -33,5 +36,23 @@ class AtomicFileWriter {
   std::string tmp_;
   int fd_ = -1;
 };
+
+// Writes all of `data` to `fd` at its file position, retrying interrupted and partial writes.
+// Fails with "cannot write <path>" and the errno; `path` only names the file in that message.
+absl::Status WriteAll(int fd, absl::string_view data, const std::string& path);
+// The same at byte `offset` of the file (pwrite: the file position does not move).
+absl::Status WriteAllAt(int fd, absl::string_view data, int64_t offset, const std::string& path);
+
+// Opens `path` read-only (as a folder when `directory`), fsyncs it and closes it: what makes a
+// written file durable, or a folder's entries (a file created or renamed in it). Returns 0, or the
+// errno of the step that failed; *open_failed (when not null) says whether that was the open.
+int SyncPath(const std::string& path, bool directory, bool* open_failed = nullptr);
+
+// Takes an exclusive flock(2) on `fd` without waiting; it holds until the open file is closed.
+// Returns 0, or the errno: EWOULDBLOCK when another open file of the same path holds the lock.
+int TryLockExclusive(int fd);
+
+// CRC-32C (Castagnoli) of `data`, continuing from `crc` (0 to start).
+uint32_t Crc32c(absl::string_view data, uint32_t crc = 0);
 
 }  // namespace viper

@@ -1,7 +1,5 @@
 #include "config/run_config.h"
 
-#include <cmath>
-
 #include <cstdlib>
 #include <functional>
 #include <algorithm>
@@ -12,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/file_io.h"
 #include "common/status_macros.h"
+#include "common/validation.h"
 #include "config/collective_backend.h"
 #include "models/core/device.h"
 
@@ -60,7 +59,7 @@ absl::Status RunConfig::Validate() const {
   if (name.empty() || name.find('/') != std::string::npos) return bad("run.name must be a non-empty folder name");
   if (policy_base.empty()) return bad("policy.base is required (a Hugging Face model folder)");
   if (normalisation != "token_mean" && normalisation != "sum") return bad("policy.normalisation must be token_mean or sum");
-  if (!(temperature > 0) || !std::isfinite(temperature)) return bad("policy.temperature must be a finite number > 0");
+  if (!IsFinitePositive(temperature)) return bad("policy.temperature must be a finite number > 0");
   if (perception != "caption" && perception != "text_oracle" && perception != "ground_truth") {
     return bad("policy.perception must be caption, text_oracle or ground_truth");
   }
@@ -85,17 +84,17 @@ absl::Status RunConfig::Validate() const {
   if (!(ppo.clip > 0) || !(ppo.learning_rate > 0) || !(ppo.max_grad_norm > 0)) {
     return bad("ppo.clip, ppo.learning_rate and ppo.max_grad_norm must be > 0");
   }
-  if (!(ppo.reference_kl_coef >= 0) || !std::isfinite(ppo.reference_kl_coef)) {
+  if (!IsFiniteNonNegative(ppo.reference_kl_coef)) {
     return bad("ppo.reference_kl_coef must be a finite number >= 0 (0 = off)");
   }
   if (ppo.baseline != "critic" && ppo.baseline != "task_mean") {
     return bad(absl::StrCat("ppo.baseline is \"", ppo.baseline, "\"; expected critic or task_mean"));
   }
   if (ppo.value_fit_epochs < 0) return bad("ppo.value_fit_epochs must be >= 0 (0 = off)");
-  if (!(ppo.value_fit_learning_rate > 0) || !std::isfinite(ppo.value_fit_learning_rate)) {
+  if (!IsFinitePositive(ppo.value_fit_learning_rate)) {
     return bad("ppo.value_fit_learning_rate must be a finite number > 0");
   }
-  if (!(ppo.target_kl >= 0) || !std::isfinite(ppo.target_kl)) return bad("ppo.target_kl must be a finite number >= 0 (0 = off)");
+  if (!IsFiniteNonNegative(ppo.target_kl)) return bad("ppo.target_kl must be a finite number >= 0 (0 = off)");
   if (!(ppo.gamma >= 0 && ppo.gamma <= 1) || !(ppo.lambda >= 0 && ppo.lambda <= 1)) return bad("ppo.gamma and ppo.lambda must be in [0, 1]");
   if (actors < 0 || actors > 256) return bad("actors.count must be 0..256");
   if (envs_per_actor < 1 || envs_per_actor > 256) return bad("actors.envs_per_actor must be 1..256");

@@ -14,6 +14,7 @@
 #include "common/file_io.h"
 #include "common/random.h"
 #include "common/status_macros.h"
+#include "common/validation.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::learner {
@@ -152,13 +153,13 @@ absl::Status ValidateBcOptions(const BcOptions& o) {
   auto bad = [](const std::string& what) { return absl::InvalidArgumentError(what); };
   if (o.epochs < 1) return bad("BC needs at least 1 epoch");
   if (o.batch_size < 1) return bad("BC batch size must be at least 1");
-  if (!(o.learning_rate > 0) || !std::isfinite(o.learning_rate))
+  if (!IsFinitePositive(o.learning_rate))
     return bad("BC learning rate must be a finite number > 0");
   if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
     return bad("BC learning-rate schedule must be constant or cosine, not \"" + o.lr_schedule + "\"");
   if (o.length_group_batches < 0) return bad("BC length grouping must be 0 (off) or a number of batches");
-  if (!(o.minutes >= 0) || !std::isfinite(o.minutes)) return bad("BC minutes must be a finite number >= 0 (0 = no limit)");
-  if (!(o.lm_weight >= 0) || !std::isfinite(o.lm_weight)) return bad("BC LM weight must be a finite number >= 0");
+  if (!IsFiniteNonNegative(o.minutes)) return bad("BC minutes must be a finite number >= 0 (0 = no limit)");
+  if (!IsFiniteNonNegative(o.lm_weight)) return bad("BC LM weight must be a finite number >= 0");
   if (o.eval_games < 0) return bad("BC eval games must be >= 0 (0 = all)");
   return absl::OkStatus();
 }

@@ -1,6 +1,5 @@
 #include "learner/checkpoint.h"
 
-#include <fcntl.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -22,12 +21,10 @@ namespace {
 constexpr char kPrefix[] = "ckpt-";
 
 absl::Status FsyncPath(const fs::path& p, bool directory) {
-  const int fd = ::open(p.c_str(), directory ? (O_RDONLY | O_DIRECTORY) : O_RDONLY);
-  if (fd < 0) return absl::InternalError(absl::StrCat("cannot open ", p.string(), " to fsync"));
-  const int rc = ::fsync(fd);
-  ::close(fd);
-  if (rc != 0) return absl::InternalError(absl::StrCat("fsync failed on ", p.string()));
-  return absl::OkStatus();
+  bool open_failed = false;
+  if (SyncPath(p.string(), directory, &open_failed) == 0) return absl::OkStatus();
+  if (open_failed) return absl::InternalError(absl::StrCat("cannot open ", p.string(), " to fsync"));
+  return absl::InternalError(absl::StrCat("fsync failed on ", p.string()));
 }
 
 std::vector<fs::path> CompleteCheckpoints(const std::string& root) {

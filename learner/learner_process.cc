@@ -5,11 +5,16 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <memory>
+#include <optional>
 #include <set>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "agent/policy.h"
 #include "agent/weights.h"
@@ -20,13 +25,13 @@
 #include "common/status_macros.h"
 #include "learner/checkpoint.h"
 #include "learner/collective.h"
-#include "protocol/episode_codec.h"
-#include "learner/service/episode_intake.h"
-#include "learner/service/learner_server.h"
 #include "learner/metrics_csv.h"
 #include "learner/ppo.h"
+#include "learner/service/episode_intake.h"
+#include "learner/service/learner_server.h"
 #include "learner/service/weight_publisher.h"
 #include "models/core/device.h"
+#include "protocol/episode_codec.h"
 
 namespace viper::learner {
 
@@ -94,40 +99,114 @@ struct LearnerMetrics {
   }
 };
 
-absl::Status RunOtherRank(const config::RunConfig& c, Collective* collective, PpoTrainer* trainer,
-                          const LearnerProcessOptions& o) {
-  while (true) {
-    const std::string bytes = collective->BroadcastBytes("");
-    if (bytes.empty()) return absl::OkStatus();
-    uint64_t seed = 0;
-    protocol::v1::SubmitRequest r;
-    if (bytes.size() < sizeof(seed) || !r.ParseFromString(bytes.substr(sizeof(seed)))) {
-      return absl::DataLossError("rank 0 sent an unreadable batch");
-    }
-    std::memcpy(&seed, bytes.data(), sizeof(seed));
-    std::vector<protocol::Episode> episodes;
-    for (auto& e : *r.mutable_episodes()) episodes.push_back(protocol::FromProto(std::move(e)));
-    VIPER_ASSIGN_OR_RETURN(auto stats, trainer->Update(episodes, seed));
-    if (o.progress)
-      o.progress(absl::StrFormat("rank %d: update on %d samples", o.rank, stats.samples));
+// The inverse of SerializeBatch; false when `bytes` are not a batch.
+bool DeserializeBatch(const std::string& bytes, std::vector<protocol::Episode>* episodes,
+                      uint64_t* seed) {
+  protocol::v1::SubmitRequest r;
+  if (bytes.size() < sizeof(*seed) || !r.ParseFromString(bytes.substr(sizeof(*seed)))) {
+    return false;
+  }
+  std::memcpy(seed, bytes.data(), sizeof(*seed));
+  for (auto& e : *r.mutable_episodes()) episodes->push_back(protocol::FromProto(std::move(e)));
+  return true;
+}
+
+using Clock = std::chrono::steady_clock;
+
+double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+// What one collection gathered for the next update.
+struct Batch {
+  uint64_t start_offset = 0;                // the episode log offset the collection began at
+  std::vector<protocol::Episode> episodes;  // fresh enough to learn from
+  std::vector<std::string> ledger_lines;    // one per episode taken, whatever its outcome
+  int64_t steps = 0;                        // in `episodes`
+};
+
+// One update as it is reported: the Prometheus metrics, the metrics.csv row and the progress
+// line all read this, so they cannot disagree.
+struct UpdateRecord {
+  double unix_time = 0;  // when the update was published
+  int64_t update = 0;
+  int64_t version = 0;  // published by this update
+  int64_t env_steps = 0;
+  int64_t episodes = 0;         // learned from
+  double success = 0;           // share of the episodes won
+  double update_seconds = 0;    // the PPO update alone
+  double steps_per_second = 0;  // over the whole cycle, collection included
+  int64_t weight_bytes = 0;     // published
+  int64_t stale_total = 0;      // run totals, resumes included
+  int64_t lost_total = 0;
+  PpoStats stats;
+};
+
+// The metrics.csv columns with one update's cells. The header is built from the same list, so
+// a column cannot be added to one and not the other.
+std::vector<std::pair<const char*, std::string>> CsvCells(const UpdateRecord& r) {
+  const PpoStats& s = r.stats;
+  return {{"unix_time", absl::StrFormat("%.3f", r.unix_time)},
+          {"update", absl::StrFormat("%d", r.update)},
+          {"version", absl::StrFormat("%d", r.version)},
+          {"env_steps", absl::StrFormat("%d", r.env_steps)},
+          {"episodes", absl::StrFormat("%d", r.episodes)},
+          {"success", absl::StrFormat("%.4f", r.success)},
+          {"policy_loss", absl::StrFormat("%.5f", s.policy_loss)},
+          {"value_loss", absl::StrFormat("%.5f", s.value_loss)},
+          {"entropy", absl::StrFormat("%.4f", s.entropy)},
+          {"approx_kl", absl::StrFormat("%.5f", s.approx_kl)},
+          {"clip_fraction", absl::StrFormat("%.4f", s.clip_fraction)},
+          {"grad_norm", absl::StrFormat("%.4f", s.grad_norm)},
+          {"update_seconds", absl::StrFormat("%.3f", r.update_seconds)},
+          {"steps_per_second", absl::StrFormat("%.2f", r.steps_per_second)},
+          {"stale_total", absl::StrFormat("%d", r.stale_total)},
+          {"lost_total", absl::StrFormat("%d", r.lost_total)},
+          {"explained_variance", absl::StrFormat("%.4f", s.explained_variance)}};
+}
+
+std::string CsvHeader() {
+  return absl::StrJoin(CsvCells(UpdateRecord{}), ",",
+                       [](std::string* out, const auto& cell) { out->append(cell.first); });
+}
+
+std::string CsvRow(const UpdateRecord& r) {
+  return absl::StrJoin(CsvCells(r), ",",
+                       [](std::string* out, const auto& cell) { out->append(cell.second); }) +
+         "\n";
+}
+
+std::string ProgressLine(const UpdateRecord& r, int total_updates) {
+  const PpoStats& s = r.stats;
+  return absl::StrFormat(
+      "update %d/%d  v%d  %.1f steps/s  episodes %d  success %.2f  | pi %.4f  v %.4f  ent %.3f  "
+      "kl %.4f  clip %.3f  ev %.2f  rkl %.4f  mb %d%s  | stale %d  %.1f s",
+      r.update, total_updates, r.version, r.steps_per_second, r.episodes, r.success, s.policy_loss,
+      s.value_loss, s.entropy, s.approx_kl, s.clip_fraction, s.explained_variance, s.reference_kl,
+      s.minibatches, s.stopped_early ? " (kl stop)" : "", r.stale_total, r.update_seconds);
+}
+
+void RecordMetrics(const UpdateRecord& r, const LearnerMetrics& m) {
+  m.updates->Increment();
+  m.version->Set(static_cast<double>(r.version));
+  m.used->Increment(static_cast<double>(r.episodes));
+  m.env_steps->Increment(static_cast<double>(r.env_steps));
+  m.bytes_published->Increment(static_cast<double>(r.weight_bytes));
+  m.update_seconds->Get()->Observe(r.update_seconds);
+  const PpoStats& s = r.stats;
+  for (const auto& [k, v] :
+       std::vector<std::pair<std::string, double>>{{"policy_loss", s.policy_loss},
+                                                   {"value_loss", s.value_loss},
+                                                   {"entropy", s.entropy},
+                                                   {"approx_kl", s.approx_kl},
+                                                   {"clip_fraction", s.clip_fraction},
+                                                   {"grad_norm", s.grad_norm},
+                                                   {"explained_variance", s.explained_variance},
+                                                   {"value_fit_loss", s.value_fit_loss},
+                                                   {"reference_kl", s.reference_kl}}) {
+    m.ppo->WithLabels({k})->Set(v);
   }
 }
 
-}  // namespace
-
-absl::Status RunLearner(const config::RunConfig& c, const LearnerProcessOptions& o) {
-  auto say = [&](const std::string& s) {
-    if (o.progress) o.progress(s);
-  };
-  torch::set_num_threads(c.threads);
-  const fs::path run_dir = c.run_dir();
-  const std::string ckpt_root = (run_dir / "checkpoints").string();
-  std::error_code ec;
-  fs::create_directories(run_dir, ec);
-  if (ec)
-    return absl::InternalError(
-        absl::StrCat("cannot create ", run_dir.string(), ": ", ec.message()));
-
+absl::StatusOr<agent::PolicyOptions> PolicyOptionsFor(const config::RunConfig& c) {
   agent::PolicyOptions po;
   po.normalisation = c.normalisation == "sum" ? models::ScoreNormalisation::kSum
                                               : models::ScoreNormalisation::kTokenMean;
@@ -135,199 +214,325 @@ absl::Status RunLearner(const config::RunConfig& c, const LearnerProcessOptions&
   po.seed = c.seed;
   VIPER_ASSIGN_OR_RETURN(po.device, models::ParseAvailableDevice(c.device));
   VIPER_ASSIGN_OR_RETURN(po.dtype, models::ParseDtype(c.dtype));
-  VIPER_ASSIGN_OR_RETURN(const CollectiveBackend backend,
-                         ParseCollectiveBackend(c.learner_backend));
-  VIPER_ASSIGN_OR_RETURN(auto policy, agent::Policy::Load(c.policy_base, c.policy_init, po));
+  return po;
+}
 
-  std::unique_ptr<Collective> collective;
+// One learner rank, from set-up to the last checkpoint. Members are declared in the order they
+// are set up, so they are torn down in reverse: the servers before what they serve, the trainer
+// before the collective and policy it uses.
+class LearnerLoop {
+ public:
+  LearnerLoop(const config::RunConfig& c, const LearnerProcessOptions& o)
+      : c_(c),
+        o_(o),
+        run_dir_(c.run_dir()),
+        ckpt_root_((run_dir_ / "checkpoints").string()),
+        ledger_path_(run_dir_ / kLedgerFile) {}
+
+  absl::Status Run() {
+    VIPER_RETURN_IF_ERROR(SetUpTrainer());
+    VIPER_RETURN_IF_ERROR(Resume());
+    if (o_.rank != 0) return FollowRankZero();
+    VIPER_RETURN_IF_ERROR(OpenLedger());
+    VIPER_RETURN_IF_ERROR(StartServing());
+    VIPER_RETURN_IF_ERROR(OpenCsv());
+    return Train();
+  }
+
+ private:
+  // Set-up, in this order on every rank.
+  absl::Status SetUpTrainer();
+  absl::Status JoinRanks(CollectiveBackend backend);
+  absl::Status Resume();
+  // Ranks other than 0: run each update rank 0 broadcasts, until the empty message.
+  absl::Status FollowRankZero();
+  // Set-up on rank 0 only.
+  absl::Status OpenLedger();
+  absl::Status StartServing();
+  absl::Status OpenCsv();
+
+  // The update loop (rank 0) and its steps.
+  absl::Status Train();
+  bool CollectBatch(Batch* batch);
+  void Admit(protocol::Episode&& e, Batch* batch);
+  absl::StatusOr<UpdateRecord> Update(const Batch& batch);
+  absl::Status Publish(const Batch& batch, UpdateRecord* r);
+  void Record(const Batch& batch, const UpdateRecord& r);
+  absl::Status MaybeCheckpoint();
+  absl::Status Checkpoint(uint64_t wal_offset);
+  absl::Status Finish();
+
+  void Say(const std::string& s) const {
+    if (o_.progress) o_.progress(s);
+  }
+  bool Stopping() const { return o_.stop != nullptr && o_.stop->load(); }
+  int64_t CounterValue(const char* k) const { return state_.counters.value(k, int64_t{0}); }
+  void Bump(const char* k, int64_t d) { state_.counters[k] = CounterValue(k) + d; }
+
+  const config::RunConfig& c_;
+  const LearnerProcessOptions& o_;
+  const fs::path run_dir_;
+  const std::string ckpt_root_;
+  const fs::path ledger_path_;
+
+  std::unique_ptr<agent::Policy> policy_;
+  std::unique_ptr<Collective> collective_;  // none for a single Gloo rank
+  std::optional<PpoTrainer> trainer_;
+  nlohmann::json fingerprint_;
+  LearnerState state_;
+
+  std::ofstream ledger_;
+  MetricsRegistry registry_;
+  LearnerMetrics metrics_;
+  std::unique_ptr<learner::EpisodeIntake> intake_;
+  learner::WeightPublisher publisher_;
+  std::unique_ptr<learner::LearnerServer> server_;
+  std::unique_ptr<MetricsHttpServer> http_;
+  std::ofstream csv_;
+
+  Clock::time_point collect_start_;  // of the current collect + update cycle
+  int64_t last_checkpoint_ = 0;      // the update the newest checkpoint holds
+};
+
+absl::Status LearnerLoop::SetUpTrainer() {
+  torch::set_num_threads(c_.threads);
+  std::error_code ec;
+  fs::create_directories(run_dir_, ec);
+  if (ec) {
+    return absl::InternalError(
+        absl::StrCat("cannot create ", run_dir_.string(), ": ", ec.message()));
+  }
+  VIPER_ASSIGN_OR_RETURN(const agent::PolicyOptions po, PolicyOptionsFor(c_));
+  VIPER_ASSIGN_OR_RETURN(const CollectiveBackend backend,
+                         ParseCollectiveBackend(c_.learner_backend));
+  VIPER_ASSIGN_OR_RETURN(policy_, agent::Policy::Load(c_.policy_base, c_.policy_init, po));
+  VIPER_RETURN_IF_ERROR(JoinRanks(backend));
+  std::function<void(torch::Tensor&)> all_reduce;
+  if (collective_) {
+    all_reduce = [collective = collective_.get()](torch::Tensor& t) {
+      collective->AllReduceSum(t);
+    };
+  }
+  trainer_.emplace(policy_.get(), c_.ppo, o_.rank, c_.ranks, all_reduce);
+  return absl::OkStatus();
+}
+
+absl::Status LearnerLoop::JoinRanks(CollectiveBackend backend) {
   // One Gloo rank needs no collective; one NCCL rank still reduces through NCCL, so that a
   // single-GPU run exercises the backend a multi-GPU run uses.
-  if (c.ranks > 1 || backend == CollectiveBackend::kNccl) {
-    const int store_port = o.store_port > 0 ? o.store_port : c.learner_port + 1;
+  if (c_.ranks <= 1 && backend != CollectiveBackend::kNccl) return absl::OkStatus();
+  const std::string& store_host = o_.store_address.empty() ? c_.learner_host : o_.store_address;
+  const int store_port = o_.store_port > 0 ? o_.store_port : c_.learner_port + 1;
+  VIPER_ASSIGN_OR_RETURN(collective_, Collective::Connect(store_host, store_port, o_.rank, c_.ranks,
+                                                          /*timeout_s=*/120, backend));
+  Say(absl::StrFormat("learner rank %d: joined %d rank(s) (%s on %s)", o_.rank, c_.ranks,
+                      CollectiveBackendName(backend), collective_->device().str()));
+  return absl::OkStatus();
+}
+
+absl::Status LearnerLoop::Resume() {
+  fingerprint_ = c_.TrainingFingerprint();
+  if (auto latest = LatestCheckpoint(ckpt_root_); latest.has_value()) {
     VIPER_ASSIGN_OR_RETURN(
-        collective, Collective::Connect(o.store_address.empty() ? c.learner_host : o.store_address,
-                                        store_port, o.rank, c.ranks, /*timeout_s=*/120, backend));
-    say(absl::StrFormat("learner rank %d: joined %d rank(s) (%s on %s)", o.rank, c.ranks,
-                        CollectiveBackendName(backend), collective->device().str()));
+        state_, ReadCheckpoint(*latest, policy_.get(), &trainer_->optimizer(), fingerprint_));
+    Say(absl::StrFormat("learner rank %d: resumed from %s (version %d, %d updates)", o_.rank,
+                        *latest, state_.policy_version, state_.updates));
   }
-  std::function<void(torch::Tensor&)> all_reduce;
-  if (collective) all_reduce = [&](torch::Tensor& t) { collective->AllReduceSum(t); };
-  PpoTrainer trainer(policy.get(), c.ppo, o.rank, c.ranks, all_reduce);
+  return absl::OkStatus();
+}
 
-  const nlohmann::json fingerprint = c.TrainingFingerprint();
-  LearnerState state;
-  if (auto latest = LatestCheckpoint(ckpt_root); latest.has_value()) {
-    VIPER_ASSIGN_OR_RETURN(
-        state, ReadCheckpoint(*latest, policy.get(), &trainer.optimizer(), fingerprint));
-    say(absl::StrFormat("learner rank %d: resumed from %s (version %d, %d updates)", o.rank,
-                        *latest, state.policy_version, state.updates));
-  }
-  if (o.rank != 0) return RunOtherRank(c, collective.get(), &trainer, o);
-
-  // The ledger must agree with the checkpoint: drop lines written after it.
-  const fs::path ledger_path = run_dir / kLedgerFile;
-  const uint64_t ledger_bytes = state.counters.value("ledger_bytes", uint64_t{0});
-  if (fs::exists(ledger_path))
-    fs::resize_file(ledger_path, std::min<uint64_t>(ledger_bytes, fs::file_size(ledger_path)));
-  std::ofstream ledger(ledger_path, std::ios::app);
-  if (!ledger) return absl::InternalError(absl::StrCat("cannot open ", ledger_path.string()));
-
-  MetricsRegistry registry;
-  VIPER_ASSIGN_OR_RETURN(LearnerMetrics metrics, LearnerMetrics::Register(registry));
-  learner::EpisodeIntakeOptions io;
-  io.metrics = &registry;
-  io.log = [&](absl::string_view line) { say(std::string(line)); };
-  VIPER_ASSIGN_OR_RETURN(auto intake,
-                         learner::EpisodeIntake::Open(run_dir.string(), state.wal_consumed_offset, io));
-  learner::WeightPublisher publisher;
-  VIPER_RETURN_IF_ERROR(publisher.Publish(agent::ExportWeights(*policy, state.policy_version)));
-  learner::LearnerServerOptions so;
-  so.address = absl::StrCat(c.bind_host, ":", c.learner_port);
-  so.auth_token = c.auth_token;
-  so.intake = intake.get();
-  so.publisher = &publisher;
-  VIPER_ASSIGN_OR_RETURN(auto server, learner::StartLearnerServer(so));
-  std::unique_ptr<MetricsHttpServer> http;
-  if (c.learner_metrics_port > 0) {
-    VIPER_ASSIGN_OR_RETURN(
-        http, MetricsHttpServer::Start(&registry,
-                                       absl::StrCat(c.bind_host, ":", c.learner_metrics_port)));
-  }
-  say(absl::StrFormat("learner: serving on %s, version %d, %d pending episodes from the log",
-                      so.address, state.policy_version, intake->pending()));
-
-  auto counter = [&](const char* k) { return state.counters.value(k, int64_t{0}); };
-  auto bump = [&](const char* k, int64_t d) { state.counters[k] = counter(k) + d; };
-  std::string csv_note;
-  VIPER_ASSIGN_OR_RETURN(std::ofstream csv,
-                         OpenMetricsCsv((run_dir / "metrics.csv").string(),
-                                        "unix_time,update,version,env_steps,episodes,success,"
-                                        "policy_loss,value_loss,entropy,approx_kl,"
-                                        "clip_fraction,grad_norm,update_seconds,steps_per_second,"
-                                        "stale_total,lost_total,explained_variance",
-                                        &csv_note));
-  if (!csv_note.empty()) say(absl::StrCat("learner: ", csv_note));
-  auto checkpoint = [&](uint64_t wal_offset) -> absl::Status {
-    ledger.flush();
-    state.wal_consumed_offset = wal_offset;
-    state.counters["ledger_bytes"] = static_cast<uint64_t>(fs::file_size(ledger_path));
-    VIPER_RETURN_IF_ERROR(WriteCheckpoint(ckpt_root, state, *policy, trainer.optimizer(),
-                                          fingerprint, c.keep_checkpoints));
-    say(absl::StrFormat("learner: checkpoint at update %d (version %d)", state.updates,
-                        state.policy_version));
-    return absl::OkStatus();
-  };
-  auto stopping = [&] { return o.stop != nullptr && o.stop->load(); };
-
-  int64_t last_checkpoint = state.updates;
-  auto collect_start = std::chrono::steady_clock::now();
-  while (state.updates < c.updates && !stopping()) {
-    const uint64_t batch_start_offset = intake->consumed_offset();
-    std::vector<protocol::Episode> batch;
-    std::vector<std::string> lines;
-    int64_t steps = 0;
-    while (steps < c.steps_per_update && !stopping()) {
-      std::vector<protocol::Episode> got = intake->Take(64);
-      if (got.empty()) {
-        std::this_thread::sleep_for(std::chrono::milliseconds(20));
-        continue;
-      }
-      for (protocol::Episode& e : got) {
-        const int64_t lag = state.policy_version - e.policy_version;
-        const char* outcome = lag < 0 ? "lost" : lag > c.max_policy_lag ? "stale" : "used";
-        lines.push_back(absl::StrFormat("%s\t%d\t%d\t%d\t%d\t%s\n", e.id.actor_id, e.id.incarnation,
-                                        e.id.seq, e.policy_version, state.updates, outcome));
-        if (lag < 0) {
-          metrics.lost->Increment();
-          bump("episodes_lost_version", 1);
-        } else if (lag > c.max_policy_lag) {
-          metrics.stale->Increment();
-          bump("episodes_stale", 1);
-        } else {
-          metrics.lag->Get()->Observe(static_cast<double>(lag));
-          steps += static_cast<int64_t>(e.steps.size());
-          batch.push_back(std::move(e));
-        }
-      }
+absl::Status LearnerLoop::FollowRankZero() {
+  while (true) {
+    const std::string bytes = collective_->BroadcastBytes("");
+    if (bytes.empty()) return absl::OkStatus();
+    uint64_t seed = 0;
+    std::vector<protocol::Episode> episodes;
+    if (!DeserializeBatch(bytes, &episodes, &seed)) {
+      return absl::DataLossError("rank 0 sent an unreadable batch");
     }
-    if (steps < c.steps_per_update) {
+    VIPER_ASSIGN_OR_RETURN(auto stats, trainer_->Update(episodes, seed));
+    Say(absl::StrFormat("rank %d: update on %d samples", o_.rank, stats.samples));
+  }
+}
+
+absl::Status LearnerLoop::OpenLedger() {
+  // The ledger must agree with the checkpoint: drop lines written after it.
+  const uint64_t ledger_bytes = state_.counters.value("ledger_bytes", uint64_t{0});
+  if (fs::exists(ledger_path_)) {
+    fs::resize_file(ledger_path_, std::min<uint64_t>(ledger_bytes, fs::file_size(ledger_path_)));
+  }
+  ledger_.open(ledger_path_, std::ios::app);
+  if (!ledger_) return absl::InternalError(absl::StrCat("cannot open ", ledger_path_.string()));
+  return absl::OkStatus();
+}
+
+absl::Status LearnerLoop::StartServing() {
+  VIPER_ASSIGN_OR_RETURN(metrics_, LearnerMetrics::Register(registry_));
+  learner::EpisodeIntakeOptions io;
+  io.metrics = &registry_;
+  io.log = [this](absl::string_view line) { Say(std::string(line)); };
+  VIPER_ASSIGN_OR_RETURN(
+      intake_, learner::EpisodeIntake::Open(run_dir_.string(), state_.wal_consumed_offset, io));
+  VIPER_RETURN_IF_ERROR(publisher_.Publish(agent::ExportWeights(*policy_, state_.policy_version)));
+  learner::LearnerServerOptions so;
+  so.address = absl::StrCat(c_.bind_host, ":", c_.learner_port);
+  so.auth_token = c_.auth_token;
+  so.intake = intake_.get();
+  so.publisher = &publisher_;
+  VIPER_ASSIGN_OR_RETURN(server_, learner::StartLearnerServer(so));
+  if (c_.learner_metrics_port > 0) {
+    VIPER_ASSIGN_OR_RETURN(
+        http_, MetricsHttpServer::Start(&registry_,
+                                        absl::StrCat(c_.bind_host, ":", c_.learner_metrics_port)));
+  }
+  Say(absl::StrFormat("learner: serving on %s, version %d, %d pending episodes from the log",
+                      so.address, state_.policy_version, intake_->pending()));
+  return absl::OkStatus();
+}
+
+absl::Status LearnerLoop::OpenCsv() {
+  std::string note;
+  VIPER_ASSIGN_OR_RETURN(csv_,
+                         OpenMetricsCsv((run_dir_ / "metrics.csv").string(), CsvHeader(), &note));
+  if (!note.empty()) Say(absl::StrCat("learner: ", note));
+  return absl::OkStatus();
+}
+
+absl::Status LearnerLoop::Train() {
+  last_checkpoint_ = state_.updates;
+  collect_start_ = Clock::now();
+  while (state_.updates < c_.updates && !Stopping()) {
+    Batch batch;
+    if (!CollectBatch(&batch)) {
       // Stopped mid-collection: leave these episodes to the next run (the checkpoint's log offset
       // is where this batch began, and its ledger lines are not written).
-      VIPER_RETURN_IF_ERROR(checkpoint(batch_start_offset));
-      last_checkpoint = state.updates;
+      VIPER_RETURN_IF_ERROR(Checkpoint(batch.start_offset));
       break;
     }
-    const auto t0 = std::chrono::steady_clock::now();
-    const uint64_t seed = MixSeed(c.seed, state.rng_counter++) & 0xffffffffu;
-    if (collective) collective->BroadcastBytes(SerializeBatch(batch, seed));
-    VIPER_ASSIGN_OR_RETURN(PpoStats stats, trainer.Update(batch, seed));
-    const double update_s =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    const double cycle_s =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - collect_start).count();
-    collect_start = std::chrono::steady_clock::now();
-    ++state.updates;
-    ++state.policy_version;
-    protocol::WeightSet weights = agent::ExportWeights(*policy, state.policy_version);
-    int64_t bytes = 0;
-    for (const auto& t : weights.tensors) bytes += static_cast<int64_t>(t.bytes.size());
-    VIPER_RETURN_IF_ERROR(publisher.Publish(std::move(weights)));
-    for (const auto& l : lines) ledger << l;
-    ledger.flush();
-
-    int wins = 0;
-    for (const auto& e : batch) {
-      wins += e.won;
-      metrics.episodes_by_task->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
-    }
-    bump("episodes_used", static_cast<int64_t>(batch.size()));
-    bump("env_steps", steps);
-    metrics.updates->Increment();
-    metrics.version->Set(static_cast<double>(state.policy_version));
-    metrics.used->Increment(static_cast<double>(batch.size()));
-    metrics.env_steps->Increment(static_cast<double>(steps));
-    metrics.bytes_published->Increment(static_cast<double>(bytes));
-    metrics.update_seconds->Get()->Observe(update_s);
-    for (const auto& [k, v] : std::vector<std::pair<std::string, double>>{
-             {"policy_loss", stats.policy_loss},
-             {"value_loss", stats.value_loss},
-             {"entropy", stats.entropy},
-             {"approx_kl", stats.approx_kl},
-             {"clip_fraction", stats.clip_fraction},
-             {"grad_norm", stats.grad_norm},
-             {"explained_variance", stats.explained_variance},
-             {"value_fit_loss", stats.value_fit_loss},
-             {"reference_kl", stats.reference_kl}}) {
-      metrics.ppo->WithLabels({k})->Set(v);
-    }
-    const double success = batch.empty() ? 0 : static_cast<double>(wins) / batch.size();
-    csv << absl::StrFormat(
-        "%.3f,%d,%d,%d,%d,%.4f,%.5f,%.5f,%.4f,%.5f,%.4f,%.4f,%.3f,%.2f,%d,%d,%.4f\n",
-        std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(),
-        state.updates, state.policy_version, steps, batch.size(), success, stats.policy_loss,
-        stats.value_loss, stats.entropy, stats.approx_kl, stats.clip_fraction, stats.grad_norm,
-        update_s, steps / std::max(1e-9, cycle_s), counter("episodes_stale"),
-        counter("episodes_lost_version"), stats.explained_variance);
-    csv.flush();
-    say(absl::StrFormat(
-        "update %d/%d  v%d  %.1f steps/s  episodes %d  success %.2f  | pi %.4f  v %.4f  ent %.3f  "
-        "kl %.4f  clip %.3f  ev %.2f  rkl %.4f  mb %d%s  | stale %d  %.1f s",
-        state.updates, c.updates, state.policy_version, steps / std::max(1e-9, cycle_s),
-        batch.size(), success, stats.policy_loss, stats.value_loss, stats.entropy, stats.approx_kl,
-        stats.clip_fraction, stats.explained_variance, stats.reference_kl, stats.minibatches,
-        stats.stopped_early ? " (kl stop)" : "", counter("episodes_stale"), update_s));
-    if (state.updates % c.checkpoint_every == 0) {
-      VIPER_RETURN_IF_ERROR(checkpoint(intake->consumed_offset()));
-      last_checkpoint = state.updates;
-    }
+    VIPER_ASSIGN_OR_RETURN(UpdateRecord record, Update(batch));
+    VIPER_RETURN_IF_ERROR(Publish(batch, &record));
+    Record(batch, record);
+    VIPER_RETURN_IF_ERROR(MaybeCheckpoint());
   }
-  if (last_checkpoint != state.updates)
-    VIPER_RETURN_IF_ERROR(checkpoint(intake->consumed_offset()));
-  if (collective) collective->BroadcastBytes("");
-  server->Shutdown();
-  say(absl::StrFormat("learner: done at update %d (version %d)", state.updates,
-                      state.policy_version));
+  return Finish();
+}
+
+// Takes episodes until the batch holds steps_per_update usable steps; false when stopped first.
+bool LearnerLoop::CollectBatch(Batch* batch) {
+  batch->start_offset = intake_->consumed_offset();
+  while (batch->steps < c_.steps_per_update && !Stopping()) {
+    std::vector<protocol::Episode> got = intake_->Take(64);
+    if (got.empty()) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+      continue;
+    }
+    for (protocol::Episode& e : got) Admit(std::move(e), batch);
+  }
+  return batch->steps >= c_.steps_per_update;
+}
+
+// The policy-lag policy: an episode acted by a version newer than ours is lost (a crashed learner
+// published it but never checkpointed it), one further behind than max_policy_lag is stale; only
+// the rest are learned from. Every episode gets a ledger line, written once the update is out.
+void LearnerLoop::Admit(protocol::Episode&& e, Batch* batch) {
+  const int64_t lag = state_.policy_version - e.policy_version;
+  const char* outcome = lag < 0 ? "lost" : lag > c_.max_policy_lag ? "stale" : "used";
+  batch->ledger_lines.push_back(absl::StrFormat("%s\t%d\t%d\t%d\t%d\t%s\n", e.id.actor_id,
+                                                e.id.incarnation, e.id.seq, e.policy_version,
+                                                state_.updates, outcome));
+  if (lag < 0) {
+    metrics_.lost->Increment();
+    Bump("episodes_lost_version", 1);
+  } else if (lag > c_.max_policy_lag) {
+    metrics_.stale->Increment();
+    Bump("episodes_stale", 1);
+  } else {
+    metrics_.lag->Get()->Observe(static_cast<double>(lag));
+    batch->steps += static_cast<int64_t>(e.steps.size());
+    batch->episodes.push_back(std::move(e));
+  }
+}
+
+// Runs the PPO update on every rank and counts it; the record gets all but what Publish adds.
+absl::StatusOr<UpdateRecord> LearnerLoop::Update(const Batch& batch) {
+  const auto t0 = Clock::now();
+  const uint64_t seed = MixSeed(c_.seed, state_.rng_counter++) & 0xffffffffu;
+  if (collective_) collective_->BroadcastBytes(SerializeBatch(batch.episodes, seed));
+  UpdateRecord r;
+  VIPER_ASSIGN_OR_RETURN(r.stats, trainer_->Update(batch.episodes, seed));
+  r.update_seconds = Seconds(Clock::now() - t0);
+  const double cycle_s = Seconds(Clock::now() - collect_start_);
+  collect_start_ = Clock::now();
+  r.update = ++state_.updates;
+  r.version = ++state_.policy_version;
+  int wins = 0;
+  for (const auto& e : batch.episodes) wins += e.won;
+  r.episodes = static_cast<int64_t>(batch.episodes.size());
+  r.env_steps = batch.steps;
+  r.success = batch.episodes.empty() ? 0 : static_cast<double>(wins) / batch.episodes.size();
+  r.steps_per_second = batch.steps / std::max(1e-9, cycle_s);
+  r.stale_total = CounterValue("episodes_stale");
+  r.lost_total = CounterValue("episodes_lost_version");
+  return r;
+}
+
+// Makes the new version current for the actors, then writes the batch's ledger lines.
+absl::Status LearnerLoop::Publish(const Batch& batch, UpdateRecord* r) {
+  protocol::WeightSet weights = agent::ExportWeights(*policy_, state_.policy_version);
+  for (const auto& t : weights.tensors) r->weight_bytes += static_cast<int64_t>(t.bytes.size());
+  VIPER_RETURN_IF_ERROR(publisher_.Publish(std::move(weights)));
+  for (const auto& l : batch.ledger_lines) ledger_ << l;
+  ledger_.flush();
+  r->unix_time =
+      std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
   return absl::OkStatus();
+}
+
+void LearnerLoop::Record(const Batch& batch, const UpdateRecord& r) {
+  for (const auto& e : batch.episodes) {
+    metrics_.episodes_by_task->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
+  }
+  Bump("episodes_used", r.episodes);
+  Bump("env_steps", r.env_steps);
+  RecordMetrics(r, metrics_);
+  csv_ << CsvRow(r);
+  csv_.flush();
+  Say(ProgressLine(r, c_.updates));
+}
+
+absl::Status LearnerLoop::MaybeCheckpoint() {
+  if (state_.updates % c_.checkpoint_every != 0) return absl::OkStatus();
+  return Checkpoint(intake_->consumed_offset());
+}
+
+// `wal_offset`: where the episode log is read from again on resume.
+absl::Status LearnerLoop::Checkpoint(uint64_t wal_offset) {
+  ledger_.flush();
+  state_.wal_consumed_offset = wal_offset;
+  state_.counters["ledger_bytes"] = static_cast<uint64_t>(fs::file_size(ledger_path_));
+  VIPER_RETURN_IF_ERROR(WriteCheckpoint(ckpt_root_, state_, *policy_, trainer_->optimizer(),
+                                        fingerprint_, c_.keep_checkpoints));
+  last_checkpoint_ = state_.updates;
+  Say(absl::StrFormat("learner: checkpoint at update %d (version %d)", state_.updates,
+                      state_.policy_version));
+  return absl::OkStatus();
+}
+
+absl::Status LearnerLoop::Finish() {
+  if (last_checkpoint_ != state_.updates) {
+    VIPER_RETURN_IF_ERROR(Checkpoint(intake_->consumed_offset()));
+  }
+  if (collective_) collective_->BroadcastBytes("");  // the other ranks' end
+  server_->Shutdown();
+  Say(absl::StrFormat("learner: done at update %d (version %d)", state_.updates,
+                      state_.policy_version));
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status RunLearner(const config::RunConfig& c, const LearnerProcessOptions& o) {
+  return LearnerLoop(c, o).Run();
 }
 
 absl::StatusOr<LedgerAudit> AuditRun(const std::string& run_dir) {

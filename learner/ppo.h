@@ -65,6 +65,34 @@ class PpoTrainer {
   const std::vector<torch::Tensor>& parameters() const { return params_; }
 
  private:
+  struct StartingPoint;  // what the policy says before the update's first step
+  struct Share;          // this rank's part of one minibatch
+  struct ShareLoss;      // the loss terms of a share, normalised by the whole minibatch
+
+  // No-grad pass over all samples with the policy as it is now; see StartingPoint.
+  absl::StatusOr<StartingPoint> ScoreStartingPolicy(const std::vector<PpoSample>& samples,
+                                                    size_t mb) const;
+  // The PPO epochs: shuffled minibatches until options_.epochs ran or the target KL stopped them.
+  // Accumulates per-minibatch sums into `stats`.
+  absl::Status RunEpochs(const std::vector<PpoSample>& samples, size_t mb, uint64_t shuffle_seed,
+                         const torch::Tensor& start_logp, const torch::Tensor& reference_logp,
+                         PpoStats* stats);
+  // The samples of minibatch [start, end) of `order` this rank scores: position k - start belongs
+  // to rank (k - start) mod R.
+  Share ShareOf(const std::vector<PpoSample>& samples, const std::vector<size_t>& order,
+                size_t start, size_t end) const;
+  // Zeroes the gradients, then scores the share and back-propagates its loss (nothing for an
+  // empty share).
+  absl::StatusOr<ShareLoss> BackwardShare(const Share& share, double global_count,
+                                          const torch::Tensor& start_logp,
+                                          const torch::Tensor& reference_logp);
+  // Sums the gradients across ranks in place.
+  void AllReduceGradients();
+  // The minibatch's stats terms (MinibatchTerm order): every rank's share terms summed.
+  torch::Tensor MinibatchTerms(const ShareLoss& loss) const;
+  // Clips the global grad norm, steps the optimiser and adds the minibatch to `stats`.
+  void StepAndRecord(const torch::Tensor& terms, PpoStats* stats);
+
   // The critic pre-fit (PpoOptions::value_fit_epochs); returns the last epoch's mean loss.
   absl::StatusOr<double> FitValueHead(const torch::Tensor& features, const std::vector<PpoSample>& samples,
                                       uint64_t shuffle_seed);

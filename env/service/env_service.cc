@@ -6,13 +6,11 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_format.h"
 #include "common/grpc/grpc_auth.h"
+#include "common/grpc/server_setup.h"
 #include "common/status_macros.h"
 #include "env/env_options.h"
 #include "env/game.h"
-#include "grpcpp/security/server_credentials.h"
-#include "grpcpp/server_builder.h"
 
 namespace viper::env {
 namespace {
@@ -29,18 +27,6 @@ constexpr int64_t kTextBytesPerItem = 16 << 10;
 
 std::string ItemField(int i, absl::string_view field) {
   return absl::StrCat("items[", i, "].", field);
-}
-
-absl::Status CheckPrintableToken(absl::string_view value, absl::string_view field) {
-  for (size_t k = 0; k < value.size(); ++k) {
-    const unsigned char c = static_cast<unsigned char>(value[k]);
-    if (c < 0x21 || c > 0x7e) {
-      return absl::InvalidArgumentError(absl::StrFormat(
-          "%s has character 0x%02x at position %d (allowed: printable ASCII without spaces)", field,
-          c, k));
-    }
-  }
-  return absl::OkStatus();
 }
 
 // Proto slots are unsigned; range-check before they become ints.
@@ -334,20 +320,14 @@ absl::StatusOr<std::unique_ptr<grpc::Server>> StartEnvServer(const std::string& 
                                                              int* bound_port) {
   VIPER_RETURN_IF_ERROR(options.Validate());
   if (service == nullptr) return absl::InvalidArgumentError("StartEnvServer: service is null");
-  int port = 0;
-  grpc::ServerBuilder builder;
-  builder.AddListeningPort(address, grpc::InsecureServerCredentials(), &port);
-  // Without this a second server on the same port would start silently and share the traffic.
-  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
-  builder.SetMaxReceiveMessageSize(options.max_receive_message_bytes);
-  builder.SetMaxSendMessageSize(options.max_send_message_bytes);
-  builder.RegisterService(service);
-  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
-  if (server == nullptr || port == 0) {
-    return absl::UnavailableError(absl::StrCat("cannot listen on '", address, "'"));
-  }
-  if (bound_port != nullptr) *bound_port = port;
-  return server;
+  GrpcServerSetup setup;
+  setup.address = address;
+  setup.services = {service};
+  setup.max_receive_message_bytes = options.max_receive_message_bytes;
+  setup.max_send_message_bytes = options.max_send_message_bytes;
+  VIPER_ASSIGN_OR_RETURN(StartedGrpcServer started, StartGrpcServer(setup));
+  if (bound_port != nullptr) *bound_port = started.port;
+  return std::move(started.server);
 }
 
 }  // namespace viper::env

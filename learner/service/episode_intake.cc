@@ -1,12 +1,10 @@
 #include "learner/service/episode_intake.h"
 
 #include <fcntl.h>
-#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
-#include <array>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -14,6 +12,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "common/file_io.h"
 #include "protocol/episode_codec.h"
 #include "proto/learner.pb.h"
 
@@ -26,16 +25,6 @@ constexpr int64_t kHeaderSize = 8 + 4 + 4 + 8 + 8 + 4;
 constexpr int64_t kRecordHeaderSize = 12;
 // Ids per "seen" record written by Compact; keeps each record a few MiB.
 constexpr size_t kIdsPerSeenRecord = 50000;
-
-std::array<uint32_t, 256> MakeCrcTable() {
-  std::array<uint32_t, 256> table{};
-  for (uint32_t i = 0; i < 256; ++i) {
-    uint32_t c = i;
-    for (int k = 0; k < 8; ++k) c = (c & 1) ? (c >> 1) ^ 0x82F63B78u : c >> 1;
-    table[i] = c;
-  }
-  return table;
-}
 
 void PutU32(std::string* out, uint32_t v) {
   for (int i = 0; i < 4; ++i) out->push_back(static_cast<char>((v >> (8 * i)) & 0xff));
@@ -79,17 +68,6 @@ absl::Status Errno(int err, absl::string_view what, const std::string& path) {
   return absl::ErrnoToStatus(err, absl::StrCat(what, " ", path));
 }
 
-absl::Status PWriteAll(int fd, absl::string_view data, int64_t offset, const std::string& path) {
-  while (!data.empty()) {
-    const ssize_t n = ::pwrite(fd, data.data(), data.size(), offset);
-    if (n < 0 && errno == EINTR) continue;
-    if (n < 0) return Errno(errno, "cannot write", path);
-    data.remove_prefix(static_cast<size_t>(n));
-    offset += n;
-  }
-  return absl::OkStatus();
-}
-
 // Reads exactly `size` bytes at `offset` (the caller knows the file is that long).
 absl::Status PReadAll(int fd, int64_t offset, size_t size, std::string* out,
                       const std::string& path) {
@@ -113,24 +91,24 @@ absl::Status SyncFd(int fd, const std::string& path) {
 // A new or renamed file is durable only once its directory entry is.
 absl::Status SyncDir(const std::string& file_path) {
   const std::string dir = std::filesystem::path(file_path).parent_path().string();
-  const int fd = ::open(dir.empty() ? "." : dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0) return Errno(errno, "cannot open directory", dir);
-  const int rc = ::fsync(fd);
-  const int err = errno;
-  ::close(fd);
-  if (rc != 0) return Errno(err, "cannot sync directory", dir);
+  bool open_failed = false;
+  const int err = SyncPath(dir.empty() ? "." : dir, /*directory=*/true, &open_failed);
+  if (err != 0) {
+    return Errno(err, open_failed ? "cannot open directory" : "cannot sync directory", dir);
+  }
   return absl::OkStatus();
 }
 
 // Two learners appending to one log would interleave records and each hand out the other's
 // episodes; the lock (released when the descriptor closes) makes the second one fail instead.
 absl::Status LockFile(int fd, const std::string& path) {
-  if (::flock(fd, LOCK_EX | LOCK_NB) == 0) return absl::OkStatus();
-  if (errno == EWOULDBLOCK) {
+  const int err = TryLockExclusive(fd);
+  if (err == 0) return absl::OkStatus();
+  if (err == EWOULDBLOCK) {
     return absl::FailedPreconditionError(
         absl::StrCat(path, " is in use by another episode intake (another learner on this run?)"));
   }
-  return Errno(errno, "cannot lock", path);
+  return Errno(err, "cannot lock", path);
 }
 
 absl::StatusOr<int64_t> FileSize(int fd, const std::string& path) {
@@ -188,12 +166,7 @@ absl::StatusOr<RawRecord> ReadRecord(int fd, int64_t pos, int64_t file_size,
 
 }  // namespace
 
-uint32_t Crc32c(absl::string_view data, uint32_t crc) {
-  static const std::array<uint32_t, 256> kTable = MakeCrcTable();
-  crc = ~crc;
-  for (char ch : data) crc = kTable[(crc ^ static_cast<unsigned char>(ch)) & 0xff] ^ (crc >> 8);
-  return ~crc;
-}
+uint32_t Crc32c(absl::string_view data, uint32_t crc) { return viper::Crc32c(data, crc); }
 
 absl::string_view AckStatusName(AckStatus status) {
   switch (status) {
@@ -266,7 +239,7 @@ absl::Status EpisodeIntake::Replay(uint64_t consumed_offset) {
     // New log, or one whose creation was cut short (nothing in it was ever acknowledged).
     if (*size > 0) Log(absl::StrCat(path_, ": rewriting a header cut short by a crash"));
     if (::ftruncate(fd_, 0) != 0) return Errno(errno, "cannot truncate", path_);
-    if (absl::Status s = PWriteAll(fd_, EncodeHeader(0, 0), 0, path_); !s.ok()) return s;
+    if (absl::Status s = WriteAllAt(fd_, EncodeHeader(0, 0), 0, path_); !s.ok()) return s;
     if (absl::Status s = SyncFd(fd_, path_); !s.ok()) return s;
     if (absl::Status s = SyncDir(path_); !s.ok()) return s;
     *size = kHeaderSize;
@@ -418,7 +391,7 @@ absl::StatusOr<std::vector<EpisodeAck>> EpisodeIntake::Accept(std::vector<protoc
     stored.emplace_back(i, static_cast<int64_t>(buf.size()));
   }
   if (!buf.empty()) {
-    if (absl::Status s = PWriteAll(fd_, buf, physical_end_, path_); !s.ok()) {
+    if (absl::Status s = WriteAllAt(fd_, buf, physical_end_, path_); !s.ok()) {
       // Take back what reached the file so the next append starts on a record boundary.
       if (::ftruncate(fd_, physical_end_) != 0) {
         broken_ = absl::DataLossError(
@@ -568,13 +541,13 @@ absl::Status EpisodeIntake::Compact(uint64_t checkpointed_offset) {
     ::unlink(tmp.c_str());
     return s;
   };
-  if (absl::Status s = PWriteAll(out, prefix, 0, tmp); !s.ok()) return fail(s);
+  if (absl::Status s = WriteAllAt(out, prefix, 0, tmp); !s.ok()) return fail(s);
   int64_t out_pos = static_cast<int64_t>(prefix.size());
   std::string chunk;
   for (int64_t pos = keep_from; pos < physical_end_;) {
     const size_t n = static_cast<size_t>(std::min<int64_t>(physical_end_ - pos, 1 << 20));
     if (absl::Status s = PReadAll(fd_, pos, n, &chunk, path_); !s.ok()) return fail(s);
-    if (absl::Status s = PWriteAll(out, chunk, out_pos, tmp); !s.ok()) return fail(s);
+    if (absl::Status s = WriteAllAt(out, chunk, out_pos, tmp); !s.ok()) return fail(s);
     pos += static_cast<int64_t>(n);
     out_pos += static_cast<int64_t>(n);
   }

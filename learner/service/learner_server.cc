@@ -5,8 +5,8 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/grpc/grpc_auth.h"
-#include "grpcpp/security/server_credentials.h"
-#include "grpcpp/server_builder.h"
+#include "common/grpc/server_setup.h"
+#include "grpc/grpc.h"
 #include "protocol/episode_codec.h"
 
 namespace viper::learner {
@@ -18,7 +18,7 @@ grpc::Status ToGrpc(const absl::Status& status) {
   return grpc::Status(static_cast<grpc::StatusCode>(status.code()), std::string(status.message()));
 }
 
-v1::Ack::Status protocol::ToProto(AckStatus status) {
+v1::Ack::Status ToProto(AckStatus status) {
   switch (status) {
     case AckStatus::kAccepted:
       return v1::Ack::ACCEPTED;
@@ -62,11 +62,9 @@ absl::Status LearnerServerOptions::Validate() const {
   if (shutdown_grace < absl::ZeroDuration()) {
     return absl::InvalidArgumentError("shutdown_grace must not be negative");
   }
-  for (char c : auth_token) {
-    // The token travels in a header, where spaces and control characters do not survive.
-    if (c < 0x21 || c > 0x7e) {
-      return absl::InvalidArgumentError("auth_token must be printable ASCII without spaces");
-    }
+  // The token travels in a header, where spaces and control characters do not survive.
+  if (FindNonTokenByte(auth_token) != absl::string_view::npos) {
+    return absl::InvalidArgumentError("auth_token must be printable ASCII without spaces");
   }
   return absl::OkStatus();
 }
@@ -96,7 +94,7 @@ absl::Status LearnerServiceImpl::DoSubmit(const grpc::ServerContext& context,
   for (EpisodeAck& a : *acks) {
     v1::Ack* out = response.add_acks();
     protocol::ToProto(a.id, out->mutable_id());
-    out->set_status(protocol::ToProto(a.status));
+    out->set_status(ToProto(a.status));
     if (a.status == AckStatus::kRejected) out->set_reason(std::move(a.reason));
   }
   return absl::OkStatus();
@@ -170,19 +168,23 @@ absl::StatusOr<std::unique_ptr<LearnerServer>> LearnerServer::Start(
   std::unique_ptr<LearnerServer> server(new LearnerServer());
   server->options_ = options;
   server->service_ = std::make_unique<LearnerServiceImpl>(options);
-  grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.address, grpc::InsecureServerCredentials(), &server->port_);
-  builder.SetMaxReceiveMessageSize(options.max_receive_message_bytes);
-  builder.SetMaxSendMessageSize(options.max_send_message_bytes);
+  GrpcServerSetup setup;
+  setup.address = options.address;
+  setup.services = {server->service_.get()};
+  setup.max_receive_message_bytes = options.max_receive_message_bytes;
+  setup.max_send_message_bytes = options.max_send_message_bytes;
+  setup.exclusive_port = false;  // as it always was: port reuse left at gRPC's default
   // Weight watchers send keepalive pings on their idle streams (see actor/learner_client.h);
   // gRPC's default would answer them with GOAWAY "too_many_pings".
-  builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000);
-  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
-  builder.RegisterService(server->service_.get());
-  server->server_ = builder.BuildAndStart();
-  if (server->server_ == nullptr || server->port_ == 0) {
+  setup.int_channel_args = {{GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000},
+                            {GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1}};
+  absl::StatusOr<StartedGrpcServer> started = StartGrpcServer(setup);
+  if (!started.ok()) {
+    // This server's own wording (no quotes around the address).
     return absl::UnavailableError(absl::StrCat("cannot listen on ", options.address));
   }
+  server->server_ = std::move(started->server);
+  server->port_ = started->port;
   return server;
 }
 

@@ -10,6 +10,7 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "common/validation.h"
 
 // Semantics follow transformers 4.4x generate() for an encoder-decoder model:
 //  * Every row starts as [decoder_start_token_id]; the logits processors see that token too
@@ -340,7 +341,7 @@ absl::Status GenerationOptions::Validate() const {
     return absl::InvalidArgumentError(
         absl::StrCat("generation: num_beams must be >= 1, got ", num_beams));
   }
-  if (!(repetition_penalty > 0.0) || !std::isfinite(repetition_penalty)) {
+  if (!IsFinitePositive(repetition_penalty)) {
     return absl::InvalidArgumentError(absl::StrCat(
         "generation: repetition_penalty must be a finite number > 0, got ", repetition_penalty));
   }

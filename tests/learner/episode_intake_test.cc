@@ -23,7 +23,7 @@ namespace {
 
 using ::testing::ElementsAre;
 using ::testing::HasSubstr;
-using testing::MakeEpisode;
+using protocol::testing::MakeEpisode;
 
 std::string FreshDir(absl::string_view name) {
   const std::string dir = absl::StrCat(::testing::TempDir(), "/viper_intake_", name, "_", getpid());

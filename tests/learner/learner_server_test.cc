@@ -25,8 +25,8 @@ namespace viper::learner {
 namespace {
 
 using ::testing::HasSubstr;
-using testing::MakeEpisode;
-using testing::MakeWeightSet;
+using protocol::testing::MakeEpisode;
+using protocol::testing::MakeWeightSet;
 
 class LearnerServerTest : public ::testing::Test {
  protected:
