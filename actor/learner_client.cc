@@ -175,129 +175,163 @@ bool EpisodeOutbox::Backoff(absl::Duration backoff) {
 }
 
 void EpisodeOutbox::SenderLoop() {
-  absl::Duration backoff = options_.retry.initial_backoff;
-  size_t batch_limit = options_.max_batch_episodes;
-  int failures_in_row = 0;
+  SenderState state{options_.retry.initial_backoff, options_.max_batch_episodes,
+                    /*failures_in_row=*/0};
   while (true) {
-    // The batch is a prefix of the queue. Only this thread removes entries, and deque::push_back
-    // keeps references valid, so the episodes can be serialized without holding mu_.
     std::vector<const protocol::Episode*> batch;
-    {
-      absl::MutexLock lock(&mu_);
-      while (!stopping_ && queue_.empty()) cv_.Wait(&mu_);
-      if (stopping_) return;
-      const size_t n = std::min(batch_limit, queue_.size());
-      for (size_t i = 0; i < n; ++i) batch.push_back(&queue_[i]);
-    }
+    if (!WaitForBatch(state.batch_limit, &batch)) return;
     v1::SubmitRequest request;
-    request.set_protocol_version(protocol::kLearnerProtocolVersion);
-    size_t bytes = 0;
-    bool too_big = false;
-    for (const protocol::Episode* e : batch) {
-      v1::Episode* p = request.add_episodes();
-      protocol::ToProto(*e, p);
-      const size_t size = p->ByteSizeLong();
-      if (bytes + size > options_.max_batch_bytes) {
-        request.mutable_episodes()->RemoveLast();
-        too_big = request.episodes_size() == 0;
-        break;
-      }
-      bytes += size;
-    }
-    if (too_big) {
+    if (!BuildRequest(batch, &request)) {
       absl::MutexLock lock(&mu_);
-      Log(absl::StrCat("dropping episode ", protocol::EpisodeIdString(queue_.front().id),
-                       ": larger than max_batch_bytes (", options_.max_batch_bytes, ")"));
-      queue_.pop_front();
-      ++counters_.rejected;
-      cv_.SignalAll();
+      DropFront(absl::StrCat("larger than max_batch_bytes (", options_.max_batch_bytes, ")"));
       continue;
     }
     const size_t n = static_cast<size_t>(request.episodes_size());
-
     grpc::ClientContext context;
-    context.set_deadline(absl::ToChronoTime(absl::Now() + options_.call_deadline));
-    AttachBearerToken(&context, options_.auth_token);
-    {
-      absl::MutexLock lock(&mu_);
-      if (stopping_) return;
-      in_flight_ = &context;
-      counters_.sent += n;
-      ++counters_.calls;
-    }
+    if (!PrepareCall(&context, n)) return;
     v1::SubmitResponse response;
     const grpc::Status status = stub_->SubmitEpisodes(&context, request, &response);
-
     absl::Duration wait;
     {
       absl::MutexLock lock(&mu_);
       in_flight_ = nullptr;
       if (stopping_) return;
-      if (status.ok()) {
-        // Acks must answer our episodes in order; anything else is a broken server, and resending
-        // is safe (dedup), so treat it like a failed call.
-        bool matches = response.acks_size() == static_cast<int>(n);
-        for (size_t i = 0; matches && i < n; ++i) {
-          const v1::Ack& a = response.acks(static_cast<int>(i));
-          matches =
-              protocol::FromProto(a.id()) == queue_[i].id && a.status() != v1::Ack::STATUS_UNSPECIFIED;
-        }
-        if (matches) {
-          for (size_t i = 0; i < n; ++i) {
-            const v1::Ack& a = response.acks(static_cast<int>(i));
-            if (a.status() == v1::Ack::REJECTED) {
-              ++counters_.rejected;
-              Log(absl::StrCat("learner rejected episode ", protocol::EpisodeIdString(queue_.front().id),
-                               ": ", a.reason()));
-            } else {
-              ++counters_.acked;
-              if (a.status() == v1::Ack::DUPLICATE) ++counters_.duplicates;
-            }
-            queue_.pop_front();
-          }
-          cv_.SignalAll();
-          backoff = options_.retry.initial_backoff;
-          batch_limit = std::min(options_.max_batch_episodes, batch_limit * 2);
-          if (failures_in_row > 0) {
-            Log(absl::StrCat("learner reachable again after ", failures_in_row, " failed calls"));
-          }
-          failures_in_row = 0;
-          continue;
-        }
-        Log(absl::StrCat("SubmitEpisodes answered ", response.acks_size(), " acks for ", n,
-                         " episodes (or acks out of order); resending"));
-      } else if (status.error_code() == grpc::StatusCode::INVALID_ARGUMENT) {
-        // The request as a whole was refused (e.g. more episodes than the learner takes per call).
-        // Halve the batch; a single episode refused like this is dropped.
-        if (n > 1) {
-          batch_limit = std::max<size_t>(1, n / 2);
-          ++counters_.retries;
-          continue;
-        }
-        Log(absl::StrCat("dropping episode ", protocol::EpisodeIdString(queue_.front().id),
-                         ": learner refused the request: ", status.error_message()));
-        queue_.pop_front();
-        ++counters_.rejected;
-        cv_.SignalAll();
-        continue;
-      }
-      ++counters_.retries;
-      ++failures_in_row;
-      // Halving also helps when the request was too large for the server (RESOURCE_EXHAUSTED).
-      if (status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED && n > 1) {
-        batch_limit = std::max<size_t>(1, n / 2);
-      }
-      // Log the first failure of a streak and then every 20th, so a learner restart is one line.
-      if (failures_in_row == 1 || failures_in_row % 20 == 0) {
-        Log(absl::StrCat("SubmitEpisodes failed (", failures_in_row, " in a row, ", queue_.size(),
-                         " episodes queued): code ", static_cast<int>(status.error_code()), " ",
-                         status.error_message()));
-      }
-      wait = backoff;
-      backoff = std::min(backoff * options_.retry.backoff_multiplier, options_.retry.max_backoff);
+      std::optional<absl::Duration> backoff = HandleCallResult(status, response, n, &state);
+      if (!backoff.has_value()) continue;  // send the next batch at once
+      wait = *backoff;
     }
     if (!Backoff(wait)) return;  // Backoff takes mu_ itself
   }
+}
+
+bool EpisodeOutbox::WaitForBatch(size_t limit, std::vector<const protocol::Episode*>* batch) {
+  // The batch is a prefix of the queue. Only this thread removes entries, and deque::push_back
+  // keeps references valid, so the episodes can be serialized without holding mu_.
+  absl::MutexLock lock(&mu_);
+  while (!stopping_ && queue_.empty()) cv_.Wait(&mu_);
+  if (stopping_) return false;
+  const size_t n = std::min(limit, queue_.size());
+  for (size_t i = 0; i < n; ++i) batch->push_back(&queue_[i]);
+  return true;
+}
+
+bool EpisodeOutbox::BuildRequest(const std::vector<const protocol::Episode*>& batch,
+                                 v1::SubmitRequest* request) const {
+  request->set_protocol_version(protocol::kLearnerProtocolVersion);
+  size_t bytes = 0;
+  for (const protocol::Episode* e : batch) {
+    v1::Episode* p = request->add_episodes();
+    protocol::ToProto(*e, p);
+    const size_t size = p->ByteSizeLong();
+    if (bytes + size > options_.max_batch_bytes) {
+      // The rest waits for the next call; only an episode too big on its own is a problem.
+      request->mutable_episodes()->RemoveLast();
+      return request->episodes_size() != 0;
+    }
+    bytes += size;
+  }
+  return true;
+}
+
+bool EpisodeOutbox::PrepareCall(grpc::ClientContext* context, size_t n) {
+  context->set_deadline(absl::ToChronoTime(absl::Now() + options_.call_deadline));
+  AttachBearerToken(context, options_.auth_token);
+  absl::MutexLock lock(&mu_);
+  if (stopping_) return false;
+  in_flight_ = context;
+  counters_.sent += n;
+  ++counters_.calls;
+  return true;
+}
+
+std::optional<absl::Duration> EpisodeOutbox::HandleCallResult(const grpc::Status& status,
+                                                              const v1::SubmitResponse& response,
+                                                              size_t n, SenderState* state) {
+  if (status.ok()) {
+    // Acks must answer our episodes in order; anything else is a broken server, and resending
+    // is safe (dedup), so treat it like a failed call.
+    if (AcksMatchBatch(response, n)) {
+      ApplyAcks(response, n);
+      state->backoff = options_.retry.initial_backoff;
+      state->batch_limit = std::min(options_.max_batch_episodes, state->batch_limit * 2);
+      if (state->failures_in_row > 0) {
+        Log(absl::StrCat("learner reachable again after ", state->failures_in_row,
+                         " failed calls"));
+      }
+      state->failures_in_row = 0;
+      return std::nullopt;
+    }
+    Log(absl::StrCat("SubmitEpisodes answered ", response.acks_size(), " acks for ", n,
+                     " episodes (or acks out of order); resending"));
+  } else if (status.error_code() == grpc::StatusCode::INVALID_ARGUMENT) {
+    HandleRefusedRequest(status, n, state);
+    return std::nullopt;
+  }
+  return CountFailedCall(status, n, state);
+}
+
+bool EpisodeOutbox::AcksMatchBatch(const v1::SubmitResponse& response, size_t n) const {
+  bool matches = response.acks_size() == static_cast<int>(n);
+  for (size_t i = 0; matches && i < n; ++i) {
+    const v1::Ack& a = response.acks(static_cast<int>(i));
+    matches =
+        protocol::FromProto(a.id()) == queue_[i].id && a.status() != v1::Ack::STATUS_UNSPECIFIED;
+  }
+  return matches;
+}
+
+void EpisodeOutbox::ApplyAcks(const v1::SubmitResponse& response, size_t n) {
+  for (size_t i = 0; i < n; ++i) {
+    const v1::Ack& a = response.acks(static_cast<int>(i));
+    if (a.status() == v1::Ack::REJECTED) {
+      ++counters_.rejected;
+      Log(absl::StrCat("learner rejected episode ", protocol::EpisodeIdString(queue_.front().id),
+                       ": ", a.reason()));
+    } else {
+      ++counters_.acked;
+      if (a.status() == v1::Ack::DUPLICATE) ++counters_.duplicates;
+    }
+    queue_.pop_front();
+  }
+  cv_.SignalAll();
+}
+
+void EpisodeOutbox::HandleRefusedRequest(const grpc::Status& status, size_t n, SenderState* state) {
+  // The request as a whole was refused (e.g. more episodes than the learner takes per call).
+  // Halve the batch; a single episode refused like this is dropped.
+  if (n > 1) {
+    state->batch_limit = std::max<size_t>(1, n / 2);
+    ++counters_.retries;
+    return;
+  }
+  DropFront(absl::StrCat("learner refused the request: ", status.error_message()));
+}
+
+absl::Duration EpisodeOutbox::CountFailedCall(const grpc::Status& status, size_t n,
+                                              SenderState* state) {
+  ++counters_.retries;
+  ++state->failures_in_row;
+  // Halving also helps when the request was too large for the server (RESOURCE_EXHAUSTED).
+  if (status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED && n > 1) {
+    state->batch_limit = std::max<size_t>(1, n / 2);
+  }
+  // Log the first failure of a streak and then every 20th, so a learner restart is one line.
+  if (state->failures_in_row == 1 || state->failures_in_row % 20 == 0) {
+    Log(absl::StrCat("SubmitEpisodes failed (", state->failures_in_row, " in a row, ",
+                     queue_.size(), " episodes queued): code ",
+                     static_cast<int>(status.error_code()), " ", status.error_message()));
+  }
+  const absl::Duration wait = state->backoff;
+  state->backoff =
+      std::min(state->backoff * options_.retry.backoff_multiplier, options_.retry.max_backoff);
+  return wait;
+}
+
+void EpisodeOutbox::DropFront(absl::string_view why) {
+  Log(absl::StrCat("dropping episode ", protocol::EpisodeIdString(queue_.front().id), ": ", why));
+  queue_.pop_front();
+  ++counters_.rejected;
+  cv_.SignalAll();
 }
 
 // ----------------------------------------------------------------------------------------------

@@ -18,9 +18,11 @@
 #include <deque>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <random>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
@@ -30,6 +32,7 @@
 #include "absl/time/time.h"
 #include "grpcpp/channel.h"
 #include "grpcpp/client_context.h"
+#include "grpcpp/support/status.h"
 #include "protocol/episode.h"
 #include "proto/learner.grpc.pb.h"
 
@@ -108,7 +111,45 @@ class EpisodeOutbox {
   OutboxCounters counters() const;
 
  private:
+  // What the sender thread carries from one call to the next; only that thread touches it.
+  struct SenderState {
+    absl::Duration backoff;  // the wait before the next retry
+    size_t batch_limit = 0;  // episodes per call; halved when the learner refuses a batch
+    int failures_in_row = 0;
+  };
+
+  // One call per turn: wait for episodes, build a request, send it, handle the acks or the error,
+  // and back off after a failure.
   void SenderLoop();
+  // Fills `batch` with the oldest queued episodes, at most `limit`; false when stopping.
+  bool WaitForBatch(size_t limit, std::vector<const protocol::Episode*>* batch)
+      ABSL_LOCKS_EXCLUDED(mu_);
+  // The longest prefix of `batch` within max_batch_bytes; false when its first episode alone is
+  // larger.
+  bool BuildRequest(const std::vector<const protocol::Episode*>& batch,
+                    learner::v1::SubmitRequest* request) const;
+  // Sets the deadline and token and registers the call for Stop() to cancel; false when stopping.
+  bool PrepareCall(grpc::ClientContext* context, size_t n) ABSL_LOCKS_EXCLUDED(mu_);
+  // Applies the outcome of a call of `n` episodes; returns how long to back off before the next
+  // call, or nullopt to send it at once.
+  std::optional<absl::Duration> HandleCallResult(const grpc::Status& status,
+                                                 const learner::v1::SubmitResponse& response,
+                                                 size_t n, SenderState* state)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // One ack per episode sent, in order, each with a status.
+  bool AcksMatchBatch(const learner::v1::SubmitResponse& response, size_t n) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Removes the `n` acknowledged episodes from the queue and counts them.
+  void ApplyAcks(const learner::v1::SubmitResponse& response, size_t n)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // INVALID_ARGUMENT for the whole request: halve the batch, or drop a single episode.
+  void HandleRefusedRequest(const grpc::Status& status, size_t n, SenderState* state)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Counts a failed call and returns the backoff to wait, growing the next one.
+  absl::Duration CountFailedCall(const grpc::Status& status, size_t n, SenderState* state)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Drops the oldest queued episode as rejected; `why` ends the log line.
+  void DropFront(absl::string_view why) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Sleeps for a jittered `backoff`, waking early on Stop(); false when stopping.
   bool Backoff(absl::Duration backoff);
   void Log(absl::string_view line) const;

@@ -1,6 +1,9 @@
+#include <array>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <iostream>
+#include <string>
 
 #include "absl/strings/str_format.h"
 #include "cli/commands.h"
@@ -18,6 +21,15 @@ namespace {
 struct TaskTally {
   int games = 0, won = 0;
   long steps = 0, won_steps = 0;
+
+  void Add(const env::EpisodeSummary& summary) {
+    ++games;
+    steps += summary.steps;
+    if (summary.won) {
+      ++won;
+      won_steps += summary.steps;
+    }
+  }
 };
 
 absl::Status WriteJson(const std::string& path, const json& j) {
@@ -34,18 +46,200 @@ absl::Status WriteJson(const std::string& path, const json& j) {
   return absl::OkStatus();
 }
 
-}  // namespace
+using TaskTallies = std::array<TaskTally, env::kNumTaskTypes>;
 
-int Expert(const Args& args) {
-  ArgParser p("expert", "Plays the rule-based expert on a split and reports success and mean length per task "
-                        "type. With --out, writes demonstrations: per episode a folder with the frames (PNG) "
-                        "and episode.json (goal, text observation, ground-truth description, admissible "
-                        "commands and the expert action per step), plus manifest.json.");
+constexpr char kExpertSummary[] =
+    "Plays the rule-based expert on a split and reports success and mean length per task type. "
+    "With --out, writes demonstrations: per episode a folder with the frames (PNG) and "
+    "episode.json (goal, text observation, ground-truth description, admissible commands and the "
+    "expert action per step), plus manifest.json.";
+
+void AddExpertFlags(ArgParser& p) {
   p.AddRequired("split", "train, valid_seen or valid_unseen");
   p.AddInt("limit", 0, "play only the first N games (0 = all)");
   p.AddString("out", "", "folder to write demonstrations to");
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
+}
+
+// The first --limit games of the set, or all of them.
+absl::StatusOr<int> GamesToPlay(const ArgParser& p, const env::GameSet& set) {
+  if (p.GetInt("limit") < 0) return absl::InvalidArgumentError("--limit must be >= 0");
+  return p.GetInt("limit") == 0 ? set.size() : std::min<int>(set.size(), p.GetInt("limit"));
+}
+
+absl::Status CreateOutDir(const std::string& out_dir) {
+  if (out_dir.empty()) return absl::OkStatus();
+  std::error_code ec;
+  std::filesystem::create_directories(out_dir, ec);
+  if (ec) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("cannot create --out ", out_dir, ": ", ec.message()));
+  }
+  return absl::OkStatus();
+}
+
+// What the command plays with, and where demonstrations go (nowhere when out_dir is empty).
+struct ExpertRun {
+  const env::EnvOptions& options;
+  env::Split split;
+  const env::GameSet& set;
+  int games;
+  std::string out_dir;
+};
+
+// One episode's demonstration as it is played: a PNG per step and the steps for episode.json.
+struct DemoRecording {
+  std::string episode_dir;  // relative to out_dir
+  json steps = json::array();
+  absl::Status write_status;  // the first PNG that failed; later frames are not written
+};
+
+// The step callback that fills `rec`; both arguments must outlive the episode.
+std::function<void(const env::RolloutStep&)> RecordSteps(const std::string& out_dir,
+                                                         DemoRecording* rec) {
+  return [&out_dir, rec](const env::RolloutStep& s) {
+    const std::string frame_name = absl::StrFormat("frame_%03d.png", s.t);
+    if (rec->write_status.ok()) {
+      rec->write_status =
+          env::WritePng(s.frame->rgb, out_dir + "/" + rec->episode_dir + "/" + frame_name);
+    }
+    rec->steps.push_back({{"t", s.t},
+                          {"frame", frame_name},
+                          {"observation", s.observation},
+                          {"description", s.frame->description},
+                          {"admissible", s.admissible},
+                          {"action", s.action},
+                          {"reward", s.reward},
+                          {"done", s.done}});
+  };
+}
+
+// Writes the episode's episode.json and adds its line to the manifest.
+absl::Status WriteEpisode(const ExpertRun& run, int index, const env::Game& game,
+                          const env::EpisodeSummary& summary, const DemoRecording& rec,
+                          json* manifest_episodes) {
+  json episode = {{"format", "viper-demo/1"},
+                  {"game", game.name},
+                  {"split", env::SplitName(run.split)},
+                  {"index", index},
+                  {"task_type", env::TaskTypeName(game.task.type)},
+                  {"goal", game.task.goal},
+                  {"won", summary.won},
+                  {"length", summary.steps},
+                  {"steps", rec.steps}};
+  if (absl::Status s = WriteJson(run.out_dir + "/" + rec.episode_dir + "/episode.json", episode);
+      !s.ok()) {
+    return s;
+  }
+  manifest_episodes->push_back({{"dir", rec.episode_dir},
+                                {"game", game.name},
+                                {"task_type", env::TaskTypeName(game.task.type)},
+                                {"won", summary.won},
+                                {"length", summary.steps}});
+  return absl::OkStatus();
+}
+
+// Plays the games in order, counting per task type; with out_dir, writes each demonstration and
+// collects the manifest's episodes into `manifest_episodes`.
+absl::StatusOr<TaskTallies> PlayGames(const ExpertRun& run, json* manifest_episodes) {
+  const bool record = !run.out_dir.empty();
+  env::HouseholdEnv household(run.options);
+  env::Renderer renderer(run.options.image_size);
+  TaskTallies tally{};
+  for (int i = 0; i < run.games; ++i) {
+    auto game = run.set.Generate(i);
+    if (!game.ok()) return game.status();
+    DemoRecording rec;
+    std::function<void(const env::RolloutStep&)> on_step;
+    if (record) {
+      rec.episode_dir = absl::StrFormat("%s_%04d", env::SplitName(run.split), i);
+      std::filesystem::create_directories(run.out_dir + "/" + rec.episode_dir);
+      on_step = RecordSteps(run.out_dir, &rec);
+    }
+    auto summary = env::RunExpertEpisode(household, *game, record ? &renderer : nullptr, on_step);
+    if (!summary.ok()) return summary.status();
+    if (!rec.write_status.ok()) return rec.write_status;
+    tally[static_cast<int>(game->task.type)].Add(*summary);
+    if (record) {
+      if (absl::Status s = WriteEpisode(run, i, *game, *summary, rec, manifest_episodes); !s.ok()) {
+        return s;
+      }
+    }
+  }
+  return tally;
+}
+
+TaskTally Total(const TaskTallies& tally) {
+  TaskTally all;
+  for (const TaskTally& t : tally) {
+    all.games += t.games;
+    all.won += t.won;
+    all.steps += t.steps;
+    all.won_steps += t.won_steps;
+  }
+  return all;
+}
+
+// num / den, or 0 for no games.
+double Ratio(double num, int den) { return den ? num / den : 0.0; }
+
+// The printed summary (--json): the totals and per_task, one entry per task type.
+json SummaryJson(const ExpertRun& run, const TaskTallies& tally) {
+  json per_task = json::object();
+  for (env::TaskType tt : env::kAllTaskTypes) {
+    const TaskTally& t = tally[static_cast<int>(tt)];
+    per_task[std::string(env::TaskTypeName(tt))] = {
+        {"games", t.games},
+        {"solved", t.won},
+        {"success", Ratio(t.won, t.games)},
+        {"mean_length", Ratio(t.steps, t.games)},
+        {"mean_length_solved", Ratio(t.won_steps, t.won)}};
+  }
+  const TaskTally all = Total(tally);
+  return {{"split", env::SplitName(run.split)},
+          {"seed", run.options.seed},
+          {"games", all.games},
+          {"solved", all.won},
+          {"success", Ratio(all.won, all.games)},
+          {"mean_length", Ratio(all.steps, all.games)},
+          {"episode_cap", run.options.episode_cap},
+          {"per_task", per_task}};
+}
+
+absl::Status WriteManifest(const ExpertRun& run, const json& manifest_episodes) {
+  json manifest = {{"format", "viper-demos/1"},
+                   {"split", env::SplitName(run.split)},
+                   {"seed", run.options.seed},
+                   {"data_version", env::DataVersionName(run.options.data_version)},
+                   {"image_size", run.options.image_size},
+                   {"episode_cap", run.options.episode_cap},
+                   {"episodes", manifest_episodes}};
+  return WriteJson(run.out_dir + "/manifest.json", manifest);
+}
+
+void PrintSummaryTable(const ExpertRun& run, const json& summary) {
+  const json& per_task = summary["per_task"];
+  std::cout << absl::StrFormat("expert on %s (%d games):\n", env::SplitName(run.split),
+                               summary["games"].get<int>());
+  std::cout << absl::StrFormat("  %-32s %6s %8s %8s\n", "task", "games", "success", "length");
+  for (env::TaskType tt : env::kAllTaskTypes) {
+    const json& t = per_task[std::string(env::TaskTypeName(tt))];
+    std::cout << absl::StrFormat("  %-32s %6d %8.3f %8.1f\n", env::TaskTypeName(tt),
+                                 t["games"].get<int>(), t["success"].get<double>(),
+                                 t["mean_length"].get<double>());
+  }
+  std::cout << absl::StrFormat("  %-32s %6d %8.3f %8.1f\n", "all", summary["games"].get<int>(),
+                               summary["success"].get<double>(),
+                               summary["mean_length"].get<double>());
+  if (!run.out_dir.empty()) std::cout << "demonstrations written to " << run.out_dir << "\n";
+}
+
+}  // namespace
+
+int Expert(const Args& args) {
+  ArgParser p("expert", kExpertSummary);
+  AddExpertFlags(p);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   auto options = EnvOptionsFromFlags(p);
@@ -54,97 +248,23 @@ int Expert(const Args& args) {
   if (!split.ok()) return Fail(split.status());
   auto set = env::GameSet::Create(*split, options->seed);
   if (!set.ok()) return Fail(set.status());
-  if (p.GetInt("limit") < 0) return Fail(absl::InvalidArgumentError("--limit must be >= 0"));
-  const int n = p.GetInt("limit") == 0 ? set->size() : std::min<int>(set->size(), p.GetInt("limit"));
-  const std::string out_dir = p.GetString("out");
-  if (!out_dir.empty()) {
-    std::error_code ec;
-    std::filesystem::create_directories(out_dir, ec);
-    if (ec) return Fail(absl::InvalidArgumentError(absl::StrCat("cannot create --out ", out_dir, ": ", ec.message())));
-  }
+  auto games = GamesToPlay(p, *set);
+  if (!games.ok()) return Fail(games.status());
+  const ExpertRun run{*options, *split, *set, *games, p.GetString("out")};
+  if (absl::Status s = CreateOutDir(run.out_dir); !s.ok()) return Fail(s);
 
-  env::HouseholdEnv household(*options);
-  env::Renderer renderer(options->image_size);
-  std::array<TaskTally, env::kNumTaskTypes> tally{};
   json manifest_episodes = json::array();
-  for (int i = 0; i < n; ++i) {
-    auto game = set->Generate(i);
-    if (!game.ok()) return Fail(game.status());
-    json steps = json::array();
-    std::string episode_dir;
-    absl::Status write_status;
-    std::function<void(const env::RolloutStep&)> on_step;
-    if (!out_dir.empty()) {
-      episode_dir = absl::StrFormat("%s_%04d", env::SplitName(*split), i);
-      std::filesystem::create_directories(out_dir + "/" + episode_dir);
-      on_step = [&](const env::RolloutStep& s) {
-        const std::string frame_name = absl::StrFormat("frame_%03d.png", s.t);
-        if (write_status.ok()) write_status = env::WritePng(s.frame->rgb, out_dir + "/" + episode_dir + "/" + frame_name);
-        steps.push_back({{"t", s.t}, {"frame", frame_name}, {"observation", s.observation},
-                         {"description", s.frame->description}, {"admissible", s.admissible},
-                         {"action", s.action}, {"reward", s.reward}, {"done", s.done}});
-      };
-    }
-    auto summary = env::RunExpertEpisode(household, *game, out_dir.empty() ? nullptr : &renderer, on_step);
-    if (!summary.ok()) return Fail(summary.status());
-    if (!write_status.ok()) return Fail(write_status);
-    TaskTally& t = tally[static_cast<int>(game->task.type)];
-    ++t.games;
-    t.steps += summary->steps;
-    if (summary->won) {
-      ++t.won;
-      t.won_steps += summary->steps;
-    }
-    if (!out_dir.empty()) {
-      json episode = {{"format", "viper-demo/1"}, {"game", game->name}, {"split", env::SplitName(*split)},
-                      {"index", i}, {"task_type", env::TaskTypeName(game->task.type)},
-                      {"goal", game->task.goal}, {"won", summary->won}, {"length", summary->steps},
-                      {"steps", steps}};
-      if (absl::Status s = WriteJson(out_dir + "/" + episode_dir + "/episode.json", episode); !s.ok()) return Fail(s);
-      manifest_episodes.push_back({{"dir", episode_dir}, {"game", game->name},
-                                   {"task_type", env::TaskTypeName(game->task.type)}, {"won", summary->won},
-                                   {"length", summary->steps}});
-    }
-  }
-  json per_task = json::object();
-  TaskTally all;
-  for (env::TaskType tt : env::kAllTaskTypes) {
-    const TaskTally& t = tally[static_cast<int>(tt)];
-    all.games += t.games;
-    all.won += t.won;
-    all.steps += t.steps;
-    all.won_steps += t.won_steps;
-    per_task[std::string(env::TaskTypeName(tt))] = {
-        {"games", t.games}, {"solved", t.won},
-        {"success", t.games ? static_cast<double>(t.won) / t.games : 0.0},
-        {"mean_length", t.games ? static_cast<double>(t.steps) / t.games : 0.0},
-        {"mean_length_solved", t.won ? static_cast<double>(t.won_steps) / t.won : 0.0}};
-  }
-  json out = {{"split", env::SplitName(*split)}, {"seed", options->seed}, {"games", all.games},
-              {"solved", all.won}, {"success", all.games ? static_cast<double>(all.won) / all.games : 0.0},
-              {"mean_length", all.games ? static_cast<double>(all.steps) / all.games : 0.0},
-              {"episode_cap", options->episode_cap}, {"per_task", per_task}};
-  if (!out_dir.empty()) {
-    json manifest = {{"format", "viper-demos/1"}, {"split", env::SplitName(*split)}, {"seed", options->seed},
-                     {"data_version", env::DataVersionName(options->data_version)},
-                     {"image_size", options->image_size}, {"episode_cap", options->episode_cap},
-                     {"episodes", manifest_episodes}};
-    if (absl::Status s = WriteJson(out_dir + "/manifest.json", manifest); !s.ok()) return Fail(s);
+  auto tally = PlayGames(run, &manifest_episodes);
+  if (!tally.ok()) return Fail(tally.status());
+  const json summary = SummaryJson(run, *tally);
+  if (!run.out_dir.empty()) {
+    if (absl::Status s = WriteManifest(run, manifest_episodes); !s.ok()) return Fail(s);
   }
   if (p.GetBool("json")) {
-    std::cout << out.dump(1) << "\n";
+    std::cout << summary.dump(1) << "\n";
     return 0;
   }
-  std::cout << absl::StrFormat("expert on %s (%d games):\n", env::SplitName(*split), all.games);
-  std::cout << absl::StrFormat("  %-32s %6s %8s %8s\n", "task", "games", "success", "length");
-  for (env::TaskType tt : env::kAllTaskTypes) {
-    const json& t = per_task[std::string(env::TaskTypeName(tt))];
-    std::cout << absl::StrFormat("  %-32s %6d %8.3f %8.1f\n", env::TaskTypeName(tt), t["games"].get<int>(),
-                                 t["success"].get<double>(), t["mean_length"].get<double>());
-  }
-  std::cout << absl::StrFormat("  %-32s %6d %8.3f %8.1f\n", "all", all.games, out["success"].get<double>(),
-                               out["mean_length"].get<double>());
-  if (!out_dir.empty()) std::cout << "demonstrations written to " << out_dir << "\n";
+  PrintSummaryTable(run, summary);
   return 0;
 }
 

@@ -4,6 +4,10 @@
 #include <algorithm>
 #include <cassert>
 #include <mutex>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -66,6 +70,7 @@ FloorPlan BuildFloorPlan(RoomType room, int local_index) {
 
 struct Placement {
   std::vector<int> load;  // objects per receptacle instance
+  std::vector<ObjectInstance> objects;
 };
 
 // Draws a receptacle instance for an object by the placement prior; -1 if none fits.
@@ -78,6 +83,172 @@ int DrawReceptacle(const FloorPlan& plan, int obj_type, int excluded_type, const
     w[i] = cat.PlacementPrior(obj_type, rt);
   }
   return rng.Weighted(w);
+}
+
+// Adds up to `count` instances of `type` (numbered from 1), each on a receptacle drawn by the
+// placement prior, never one of `excluded_type`; stops at the first that fits nowhere. Returns how
+// many were placed.
+int AddInstances(const FloorPlan& plan, int type, int count, int excluded_type, Rng& rng,
+                 Placement* placement) {
+  const Catalog& cat = Catalog::Get();
+  int placed = 0;
+  for (int k = 0; k < count; ++k) {
+    const int at = DrawReceptacle(plan, type, excluded_type, *placement, rng);
+    if (at < 0) break;
+    ++placement->load[at];
+    ++placed;
+    placement->objects.push_back(
+        {type, placed, at, absl::StrCat(cat.object(type).lower, " ", placed)});
+  }
+  return placed;
+}
+
+// The floor plans a split draws from: the held-out ones for valid_unseen, the others otherwise.
+std::vector<int> FloorPlanPool(Split split) {
+  std::vector<int> pool;
+  for (int i = 0; i < kFloorPlansPerRoomType; ++i) {
+    if (IsHeldOutFloorPlan(i) == (split == Split::kValidUnseen)) pool.push_back(i);
+  }
+  return pool;
+}
+
+// Whether some receptacle of the plan, other than those of `excluded_type`, may hold `obj`.
+bool PlanAccepts(const FloorPlan& plan, int obj, int excluded_type) {
+  const Catalog& cat = Catalog::Get();
+  for (const auto& r : plan.receptacles) {
+    if (r.type != excluded_type && cat.PlacementPrior(obj, r.type) > 0) return true;
+  }
+  return false;
+}
+
+// Whether the object type can take the task's step (heat, cool, clean) with this plan's
+// appliances; other task types take any object.
+bool ObjectSuitsTask(TaskType task_type, int obj, const FloorPlan& plan) {
+  const Catalog& cat = Catalog::Get();
+  const ObjectTypeInfo& info = cat.object(obj);
+  switch (task_type) {
+    case TaskType::kHeat:
+      return info.heatable && plan.CountOfType(cat.heat_receptacle()) != 0;
+    case TaskType::kCool:
+      return info.coolable && plan.CountOfType(cat.cool_receptacle()) != 0;
+    case TaskType::kClean: {
+      bool has_cleaner = false;
+      for (int c : cat.clean_receptacles()) has_cleaner |= plan.CountOfType(c) > 0;
+      return info.cleanable && has_cleaner;
+    }
+    default:
+      return true;
+  }
+}
+
+// The appliances that do the task's step (microwave, fridge, sinks) are never its destination.
+bool IsTaskAppliance(TaskType task_type, int receptacle_type) {
+  const Catalog& cat = Catalog::Get();
+  if (task_type == TaskType::kHeat && receptacle_type == cat.heat_receptacle()) return true;
+  if (task_type == TaskType::kCool && receptacle_type == cat.cool_receptacle()) return true;
+  return task_type == TaskType::kClean &&
+         std::find(cat.clean_receptacles().begin(), cat.clean_receptacles().end(),
+                   receptacle_type) != cat.clean_receptacles().end();
+}
+
+// The receptacle types of the plan, each once in the plan's order, that can be `obj`'s
+// destination; the object must be able to start somewhere else.
+void AddDestinations(TaskType task_type, int obj, const FloorPlan& plan,
+                     std::vector<std::pair<int, int>>* pairs) {
+  const Catalog& cat = Catalog::Get();
+  std::vector<int> seen_types;
+  for (const auto& r : plan.receptacles) {
+    const int rt = r.type;
+    if (std::find(seen_types.begin(), seen_types.end(), rt) != seen_types.end()) continue;
+    seen_types.push_back(rt);
+    if (cat.PlacementPrior(obj, rt) <= 0) continue;
+    if (IsTaskAppliance(task_type, rt)) continue;
+    if (!PlanAccepts(plan, obj, rt)) continue;
+    pairs->push_back({obj, rt});
+  }
+}
+
+// Candidate (object type, destination) pairs for the task type in this floor plan, in a fixed
+// order (the draw among them must reproduce). look_at_obj_in_light's destination is a lamp,
+// encoded as -1 - lamp type.
+std::vector<std::pair<int, int>> CandidatePairs(TaskType task_type, RoomType room,
+                                                const FloorPlan& plan) {
+  const Catalog& cat = Catalog::Get();
+  std::vector<std::pair<int, int>> pairs;
+  for (int obj : cat.room_objects(room)) {
+    if (!ObjectSuitsTask(task_type, obj, plan)) continue;
+    if (task_type == TaskType::kLookInLight) {
+      if (PlanAccepts(plan, obj, -1)) {
+        for (const auto& lamp : plan.lamps) {
+          pairs.push_back({obj, -1 - static_cast<int>(lamp.type)});
+        }
+      }
+      continue;
+    }
+    AddDestinations(task_type, obj, plan, &pairs);
+  }
+  return pairs;
+}
+
+// The task for a drawn (object, destination) pair, its goal from a drawn template.
+Task MakeTask(TaskType task_type, int obj_type, int dest, Rng& rng) {
+  const Catalog& cat = Catalog::Get();
+  Task task;
+  task.type = task_type;
+  task.object_type = obj_type;
+  const auto& templates = cat.goal_templates(task_type);
+  std::string goal = templates[rng.Uniform(templates.size())];
+  std::string dest_word;
+  if (task_type == TaskType::kLookInLight) {
+    task.lamp = static_cast<LampType>(-1 - dest);
+    dest_word = std::string(LampTypeName(task.lamp));
+    goal =
+        absl::StrReplaceAll(goal, {{"{obj}", cat.object(obj_type).lower}, {"{toggle}", dest_word}});
+  } else {
+    task.receptacle_type = dest;
+    dest_word = cat.receptacle(dest).lower;
+    goal =
+        absl::StrReplaceAll(goal, {{"{obj}", cat.object(obj_type).lower}, {"{recep}", dest_word}});
+  }
+  task.goal = goal;
+  return task;
+}
+
+// The objects: the task object (enough instances, none already at the destination) plus
+// distractor types drawn from what this room holds; nullopt when too few task objects fit.
+std::optional<std::vector<ObjectInstance>> PlaceObjects(const FloorPlan& plan, RoomType room,
+                                                        const Task& task, Rng& rng) {
+  const Catalog& cat = Catalog::Get();
+  Placement placement;
+  placement.load.assign(plan.receptacles.size(), 0);
+  const int needed = MinRequiredInstances(task.type);
+  const int task_count = needed + (rng.Bernoulli(0.35) ? 1 : 0);
+  if (AddInstances(plan, task.object_type, std::min(task_count, cat.max_instances_per_type()),
+                   task.receptacle_type, rng, &placement) < needed) {
+    return std::nullopt;
+  }
+  std::vector<int> others;
+  for (int o : cat.room_objects(room)) {
+    if (o != task.object_type && PlanAccepts(plan, o, -1)) others.push_back(o);
+  }
+  rng.Shuffle(others);
+  const int n_types = std::min<int>(others.size(), rng.UniformInt(6, 11));
+  for (int i = 0; i < n_types; ++i) {
+    const double u = rng.UniformReal();
+    AddInstances(plan, others[i], u < 0.6 ? 1 : (u < 0.9 ? 2 : 3), -1, rng, &placement);
+  }
+  return std::move(placement.objects);
+}
+
+// ALFWorld's game name: <task type>-<Object>-None-<Destination>-<floor plan>/<split>_<index>.
+std::string GameName(const Task& task, const FloorPlan& plan, Split split, int index) {
+  const Catalog& cat = Catalog::Get();
+  const std::string dest_name = task.type == TaskType::kLookInLight
+                                    ? (task.lamp == LampType::kDeskLamp ? "DeskLamp" : "FloorLamp")
+                                    : cat.receptacle(task.receptacle_type).name;
+  return absl::StrFormat("%s-%s-None-%s-%d/%s_%04d", TaskTypeName(task.type),
+                         cat.object(task.object_type).name, dest_name, plan.number,
+                         SplitName(split), index);
 }
 
 }  // namespace
@@ -144,122 +315,34 @@ absl::StatusOr<Game> GameSet::Generate(int index) const {
     return absl::OutOfRangeError(absl::StrCat("game ", index, " is out of range for split ",
                                               SplitName(split_), " (0..", size() - 1, ")"));
   }
-  const Catalog& cat = Catalog::Get();
   const TaskType task_type = task_of_index_[index];
   Game game;
   game.split = split_;
   game.index = index;
   game.seed = MixSeed(seed_, static_cast<uint64_t>(split_) + 1, static_cast<uint64_t>(index));
+  // Every draw below comes from this one generator, in this order: changing either changes the
+  // games that tests and the quickstart expect.
   Rng rng(game.seed);
-
-  std::vector<int> plan_pool;
-  for (int i = 0; i < kFloorPlansPerRoomType; ++i) {
-    if (IsHeldOutFloorPlan(i) == (split_ == Split::kValidUnseen)) plan_pool.push_back(i);
-  }
-  const auto& rooms = cat.task_rooms(task_type);
+  const std::vector<int> plan_pool = FloorPlanPool(split_);
+  const auto& rooms = Catalog::Get().task_rooms(task_type);
+  // Some floor plans cannot host the task (no fitting object or destination): draw another.
   for (int attempt = 0; attempt < 1000; ++attempt) {
     const RoomType room = rooms[rng.Uniform(rooms.size())];
     const FloorPlan& plan = GetFloorPlan(room, plan_pool[rng.Uniform(plan_pool.size())]);
-    auto plan_accepts = [&](int obj, int excluded_type) {
-      for (const auto& r : plan.receptacles) {
-        if (r.type != excluded_type && cat.PlacementPrior(obj, r.type) > 0) return true;
-      }
-      return false;
-    };
-    bool has_cleaner = false;
-    for (int c : cat.clean_receptacles()) has_cleaner |= plan.CountOfType(c) > 0;
-
-    // Candidate (object type, destination) pairs for this task type in this floor plan.
-    std::vector<std::pair<int, int>> pairs;
-    for (int obj : cat.room_objects(room)) {
-      const ObjectTypeInfo& info = cat.object(obj);
-      if (task_type == TaskType::kHeat && (!info.heatable || plan.CountOfType(cat.heat_receptacle()) == 0)) continue;
-      if (task_type == TaskType::kCool && (!info.coolable || plan.CountOfType(cat.cool_receptacle()) == 0)) continue;
-      if (task_type == TaskType::kClean && (!info.cleanable || !has_cleaner)) continue;
-      if (task_type == TaskType::kLookInLight) {
-        if (plan_accepts(obj, -1)) {
-          for (const auto& lamp : plan.lamps) pairs.push_back({obj, -1 - static_cast<int>(lamp.type)});
-        }
-        continue;
-      }
-      std::vector<int> seen_types;
-      for (const auto& r : plan.receptacles) {
-        const int rt = r.type;
-        if (std::find(seen_types.begin(), seen_types.end(), rt) != seen_types.end()) continue;
-        seen_types.push_back(rt);
-        if (cat.PlacementPrior(obj, rt) <= 0) continue;
-        if (task_type == TaskType::kHeat && rt == cat.heat_receptacle()) continue;
-        if (task_type == TaskType::kCool && rt == cat.cool_receptacle()) continue;
-        if (task_type == TaskType::kClean &&
-            std::find(cat.clean_receptacles().begin(), cat.clean_receptacles().end(), rt) !=
-                cat.clean_receptacles().end()) continue;
-        if (!plan_accepts(obj, rt)) continue;  // the object must start somewhere else
-        pairs.push_back({obj, rt});
-      }
-    }
+    const std::vector<std::pair<int, int>> pairs = CandidatePairs(task_type, room, plan);
     if (pairs.empty()) continue;
     const auto [obj_type, dest] = pairs[rng.Uniform(pairs.size())];
-
-    Task task;
-    task.type = task_type;
-    task.object_type = obj_type;
-    const auto& templates = cat.goal_templates(task_type);
-    std::string goal = templates[rng.Uniform(templates.size())];
-    std::string dest_word;
-    if (task_type == TaskType::kLookInLight) {
-      task.lamp = static_cast<LampType>(-1 - dest);
-      dest_word = std::string(LampTypeName(task.lamp));
-      goal = absl::StrReplaceAll(goal, {{"{obj}", cat.object(obj_type).lower}, {"{toggle}", dest_word}});
-    } else {
-      task.receptacle_type = dest;
-      dest_word = cat.receptacle(dest).lower;
-      goal = absl::StrReplaceAll(goal, {{"{obj}", cat.object(obj_type).lower}, {"{recep}", dest_word}});
-    }
-    task.goal = goal;
-
-    // Objects: the task object (enough instances, none already at the destination) plus
-    // distractor types drawn from what this room holds.
-    Placement placement;
-    placement.load.assign(plan.receptacles.size(), 0);
-    std::vector<ObjectInstance> objects;
-    auto add_instances = [&](int type, int count, int excluded_type) {
-      int placed = 0;
-      for (int k = 0; k < count; ++k) {
-        const int at = DrawReceptacle(plan, type, excluded_type, placement, rng);
-        if (at < 0) break;
-        ++placement.load[at];
-        ++placed;
-        objects.push_back({type, placed, at, absl::StrCat(cat.object(type).lower, " ", placed)});
-      }
-      return placed;
-    };
-    const int needed = MinRequiredInstances(task_type);
-    const int task_count = needed + (rng.Bernoulli(0.35) ? 1 : 0);
-    if (add_instances(obj_type, std::min(task_count, cat.max_instances_per_type()),
-                      task.receptacle_type) < needed) continue;
-    std::vector<int> others;
-    for (int o : cat.room_objects(room)) {
-      if (o != obj_type && plan_accepts(o, -1)) others.push_back(o);
-    }
-    rng.Shuffle(others);
-    const int n_types = std::min<int>(others.size(), rng.UniformInt(6, 11));
-    for (int i = 0; i < n_types; ++i) {
-      const double u = rng.UniformReal();
-      add_instances(others[i], u < 0.6 ? 1 : (u < 0.9 ? 2 : 3), -1);
-    }
-    const std::string dest_name =
-        task_type == TaskType::kLookInLight
-            ? (task.lamp == LampType::kDeskLamp ? "DeskLamp" : "FloorLamp")
-            : cat.receptacle(dest).name;
-    game.name = absl::StrFormat("%s-%s-None-%s-%d/%s_%04d", TaskTypeName(task_type),
-                                cat.object(obj_type).name, dest_name, plan.number,
-                                SplitName(split_), index);
+    Task task = MakeTask(task_type, obj_type, dest, rng);
+    std::optional<std::vector<ObjectInstance>> objects = PlaceObjects(plan, room, task, rng);
+    if (!objects) continue;
+    game.name = GameName(task, plan, split_, index);
     game.plan = &plan;
-    game.objects = std::move(objects);
+    game.objects = std::move(*objects);
     game.task = std::move(task);
     return game;
   }
-  return absl::InternalError(absl::StrCat("could not generate game ", index, " of ", SplitName(split_)));
+  return absl::InternalError(
+      absl::StrCat("could not generate game ", index, " of ", SplitName(split_)));
 }
 
 }  // namespace viper::env

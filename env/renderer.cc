@@ -123,131 +123,210 @@ std::string DescribeView(const HouseholdEnv& env) {
   return text;
 }
 
-Renderer::Renderer(int size) : size_(size) {}
+namespace {
 
-Frame Renderer::Render(const HouseholdEnv& env) const {
-  const Catalog& cat = Catalog::Get();
+// The frame being drawn and the pen that draws it. Each entity gets the next instance label, and
+// its box is what the pen covered between BeginEntity and EndEntity.
+class Canvas {
+ public:
+  explicit Canvas(Frame* frame) : frame_(frame), pen_(&frame->rgb, &frame->labels) {}
+
+  Pen& pen() { return pen_; }
+
+  void BeginEntity(EntityKind kind, std::string name, std::string type) {
+    pen_.ResetBox();
+    pen_.set_label(next_label_);
+    pen_.set_shade(1.0);
+    frame_->entities.push_back({kind, std::move(name), std::move(type), cv::Rect(), next_label_});
+    ++next_label_;
+  }
+  void EndEntity() { frame_->entities.back().box = pen_.box(); }
+
+ private:
+  Frame* frame_;
+  Pen pen_;
+  uint8_t next_label_ = 1;
+};
+
+// Wall above the horizon, floor below, in the floor plan's jittered room colours. The horizon is
+// higher in the middle of the room, whose wide view shows more floor.
+void PaintBackground(const HouseholdEnv& env, Frame* frame) {
   const FloorPlan& plan = env.plan();
-  const Game& game = env.game();
-  Frame frame;
-  frame.rgb.create(kDesign, kDesign, CV_8UC3);
-  frame.labels = cv::Mat::zeros(kDesign, kDesign, CV_8UC1);
+  frame->rgb.create(kDesign, kDesign, CV_8UC3);
+  frame->labels = cv::Mat::zeros(kDesign, kDesign, CV_8UC1);
   Rng style(MixSeed(plan.style_seed, 2));
   const int room = static_cast<int>(plan.room);
   const int horizon = env.location() == kMiddleOfRoom ? 150 : 200;
-  frame.rgb(cv::Rect(0, 0, kDesign, horizon)).setTo(Jitter(kWall[room], style, 0.05));
-  frame.rgb(cv::Rect(0, horizon, kDesign, kDesign - horizon)).setTo(Jitter(kFloor[room], style, 0.08));
-  const Rgb tone = FurnitureTone(plan);
-  Pen pen(&frame.rgb, &frame.labels);
-  uint8_t next_label = 1;
-  auto begin_entity = [&](EntityKind kind, std::string name, std::string type) {
-    pen.ResetBox();
-    pen.set_label(next_label);
-    pen.set_shade(1.0);
-    frame.entities.push_back({kind, std::move(name), std::move(type), cv::Rect(), next_label});
-    ++next_label;
-  };
-  auto end_entity = [&]() { frame.entities.back().box = pen.box(); };
+  frame->rgb(cv::Rect(0, 0, kDesign, horizon)).setTo(Jitter(kWall[room], style, 0.05));
+  frame->rgb(cv::Rect(0, horizon, kDesign, kDesign - horizon))
+      .setTo(Jitter(kFloor[room], style, 0.08));
+}
 
-  if (env.location() == kMiddleOfRoom) {
-    // A wide view of the furniture, in rows.
-    const int n = static_cast<int>(plan.receptacles.size());
-    const int rows = n <= 7 ? 1 : (n <= 16 ? 2 : 3);
-    const int cols = (n + rows - 1) / rows;
-    const float cell_w = static_cast<float>(kDesign - 10) / cols;
-    const float top = 40, bottom = 290;
-    const float cell_h = (bottom - top) / rows;
-    for (int i = 0; i < n; ++i) {
-      const int row = i / cols, col = i % cols;
-      const auto& r = plan.receptacles[i];
-      begin_entity(EntityKind::kReceptacle, r.name, cat.receptacle(r.type).natural);
-      pen.Place(5 + cell_w * (col + 0.5f), top + cell_h * (row + 0.5f), cell_w * 0.46f,
-                std::min(cell_h * 0.45f, cell_w * 0.75f));
-      DrawReceptacle(pen, r.type, env.is_open(i), tone);
-      end_entity();
-    }
+// A wide view of the furniture, in rows.
+void DrawRoomView(const HouseholdEnv& env, Rgb tone, Canvas& canvas) {
+  const Catalog& cat = Catalog::Get();
+  const FloorPlan& plan = env.plan();
+  Pen& pen = canvas.pen();
+  const int n = static_cast<int>(plan.receptacles.size());
+  const int rows = n <= 7 ? 1 : (n <= 16 ? 2 : 3);
+  const int cols = (n + rows - 1) / rows;
+  const float cell_w = static_cast<float>(kDesign - 10) / cols;
+  const float top = 40, bottom = 290;
+  const float cell_h = (bottom - top) / rows;
+  for (int i = 0; i < n; ++i) {
+    const int row = i / cols, col = i % cols;
+    const auto& r = plan.receptacles[i];
+    canvas.BeginEntity(EntityKind::kReceptacle, r.name, cat.receptacle(r.type).natural);
+    pen.Place(5 + cell_w * (col + 0.5f), top + cell_h * (row + 0.5f), cell_w * 0.46f,
+              std::min(cell_h * 0.45f, cell_w * 0.75f));
+    DrawReceptacle(pen, r.type, env.is_open(i), tone);
+    canvas.EndEntity();
+  }
+}
+
+// Where things stand on a drawn receptacle, in frame pixels: from x0 to x1 along base_y.
+struct StandingLine {
+  float base_y, x0, x1;
+};
+
+// The receptacle the agent stands at, filling the view.
+StandingLine DrawCloseReceptacle(const HouseholdEnv& env, Rgb tone, Canvas& canvas) {
+  const int r = env.location();
+  const auto& rec = env.plan().receptacles[r];
+  canvas.BeginEntity(EntityKind::kReceptacle, rec.name,
+                     Catalog::Get().receptacle(rec.type).natural);
+  // Holding something: the receptacle moves up so the held object does not cover its contents.
+  const bool holding = env.held() >= 0;
+  const float rcx = 150, rcy = holding ? 158 : 180, rhx = 125, rhy = holding ? 84 : 100;
+  canvas.pen().Place(rcx, rcy, rhx, rhy);
+  const Surface surface = DrawReceptacle(canvas.pen(), rec.type, env.is_open(r), tone);
+  canvas.EndEntity();
+  return {rcy + surface.y * rhy, rcx + surface.x0 * rhx, rcx + surface.x1 * rhx};
+}
+
+// A desk lamp (plan.lamps[index]) or an object (game.objects[index]) standing on the receptacle.
+struct Item {
+  bool lamp;
+  int index;
+};
+
+// What stands on the receptacle: desk lamps, then its objects if they are visible.
+std::vector<Item> ItemsOnReceptacle(const HouseholdEnv& env, int r) {
+  const FloorPlan& plan = env.plan();
+  std::vector<Item> items;
+  for (int l : env.LampsAt(r)) {
+    if (plan.lamps[l].type == LampType::kDeskLamp) items.push_back({true, l});
+  }
+  if (!Catalog::Get().receptacle(plan.receptacles[r].type).openable || env.is_open(r)) {
+    for (int o : env.ObjectsIn(r)) items.push_back({false, o});
+  }
+  return items;
+}
+
+// One item standing on `baseline` centred at cx. Objects get their own size, offset and shade
+// jitter, seeded by the game and the object so that they do not change from frame to frame.
+void DrawItem(const HouseholdEnv& env, const Item& item, float cx, float baseline, float scale,
+              Canvas& canvas) {
+  const Catalog& cat = Catalog::Get();
+  Pen& pen = canvas.pen();
+  if (item.lamp) {
+    const LampInstance& lamp = env.plan().lamps[item.index];
+    canvas.BeginEntity(EntityKind::kLamp, lamp.name, "desk lamp");
+    const float h = kObjectHalf * 1.5f * scale;
+    pen.Place(cx, baseline - h, h, h);
+    DrawLamp(pen, lamp.type, env.lamp_on(item.index));
   } else {
-    const int r = env.location();
-    const auto& rec = plan.receptacles[r];
-    const ReceptacleTypeInfo& rt = cat.receptacle(rec.type);
-    begin_entity(EntityKind::kReceptacle, rec.name, rt.natural);
-    // Holding something: the receptacle moves up so the held object does not cover its contents.
-    const bool holding = env.held() >= 0;
-    const float rcx = 150, rcy = holding ? 158 : 180, rhx = 125, rhy = holding ? 84 : 100;
-    pen.Place(rcx, rcy, rhx, rhy);
-    const Surface surface = DrawReceptacle(pen, rec.type, env.is_open(r), tone);
-    end_entity();
-    const float base_y = rcy + surface.y * rhy;
-    const float x0 = rcx + surface.x0 * rhx, x1 = rcx + surface.x1 * rhx;
-
-    // What stands there: desk lamps on the surface, floor lamps beside it, objects if visible.
-    struct Item { bool lamp; int index; };
-    std::vector<Item> items;
-    for (int l : env.LampsAt(r)) {
-      if (plan.lamps[l].type == LampType::kDeskLamp) items.push_back({true, l});
-    }
-    if (!rt.openable || env.is_open(r)) {
-      for (int o : env.ObjectsIn(r)) items.push_back({false, o});
-    }
-    const int n = static_cast<int>(items.size());
-    // One row, evenly spaced; crowded rows shrink. Every other item stands a little further back
-    // (higher, drawn first) so neighbours overlap without hiding each other.
-    const float crowd = n <= 3 ? 1.0f : (n == 4 ? 0.9f : (n == 5 ? 0.8f : 0.72f));
-    auto slot_x = [&](int k) { return x0 + (x1 - x0) * (k + 0.5f) / std::max(1, n); };
-    auto draw_item = [&](const Item& item, float cx, float baseline, float scale) {
-      if (item.lamp) {
-        const LampInstance& lamp = plan.lamps[item.index];
-        begin_entity(EntityKind::kLamp, lamp.name, "desk lamp");
-        const float h = kObjectHalf * 1.5f * scale;
-        pen.Place(cx, baseline - h, h, h);
-        DrawLamp(pen, lamp.type, env.lamp_on(item.index));
-      } else {
-        const ObjectInstance& obj = game.objects[item.index];
-        Rng jitter(MixSeed(game.seed, static_cast<uint64_t>(item.index), 77));
-        const float s = scale * static_cast<float>(jitter.UniformReal(0.9, 1.1));
-        const float dx = static_cast<float>(jitter.UniformReal(-4, 4));
-        const float h = kObjectHalf * s;
-        begin_entity(EntityKind::kObject, obj.name, cat.object(obj.type).natural);
-        pen.set_shade(jitter.UniformReal(0.88, 1.1));
-        pen.Place(cx + dx, baseline - h, h, h);
-        DrawObjectIcon(pen, obj.type);
-      }
-      end_entity();
-    };
-    for (int pass = 1; pass >= 0; --pass) {
-      for (int k = pass; k < n; k += 2) {
-        draw_item(items[k], slot_x(k), base_y - (pass == 1 && n > 3 ? 10.0f : 0.0f), crowd);
-      }
-    }
-    for (int l : env.LampsAt(r)) {
-      if (plan.lamps[l].type != LampType::kFloorLamp) continue;
-      begin_entity(EntityKind::kLamp, plan.lamps[l].name, "floor lamp");
-      pen.Place(268, 200, 30, 92);
-      DrawLamp(pen, LampType::kFloorLamp, env.lamp_on(l));
-      end_entity();
-    }
-  }
-  if (env.held() >= 0) {
-    const ObjectInstance& obj = game.objects[env.held()];
-    begin_entity(EntityKind::kHeldObject, obj.name, cat.object(obj.type).natural);
-    pen.Place(236, 266, 34, 34);
+    const Game& game = env.game();
+    const ObjectInstance& obj = game.objects[item.index];
+    Rng jitter(MixSeed(game.seed, static_cast<uint64_t>(item.index), 77));
+    const float s = scale * static_cast<float>(jitter.UniformReal(0.9, 1.1));
+    const float dx = static_cast<float>(jitter.UniformReal(-4, 4));
+    const float h = kObjectHalf * s;
+    canvas.BeginEntity(EntityKind::kObject, obj.name, cat.object(obj.type).natural);
+    pen.set_shade(jitter.UniformReal(0.88, 1.1));
+    pen.Place(cx + dx, baseline - h, h, h);
     DrawObjectIcon(pen, obj.type);
-    end_entity();
   }
-  frame.description = DescribeView(env);
+  canvas.EndEntity();
+}
 
-  if (size_ != kDesign) {
-    cv::Mat rgb, labels;
-    cv::resize(frame.rgb, rgb, cv::Size(size_, size_), 0, 0, size_ < kDesign ? cv::INTER_AREA : cv::INTER_LINEAR);
-    cv::resize(frame.labels, labels, cv::Size(size_, size_), 0, 0, cv::INTER_NEAREST);
-    frame.rgb = rgb;
-    frame.labels = labels;
-    const double f = static_cast<double>(size_) / kDesign;
-    for (auto& e : frame.entities) {
-      e.box = cv::Rect(cvFloor(e.box.x * f), cvFloor(e.box.y * f), cvCeil(e.box.width * f), cvCeil(e.box.height * f)) &
-              cv::Rect(0, 0, size_, size_);
+// One row, evenly spaced; crowded rows shrink. Every other item stands a little further back
+// (higher, drawn first) so neighbours overlap without hiding each other.
+void DrawItemRow(const HouseholdEnv& env, const std::vector<Item>& items, const StandingLine& line,
+                 Canvas& canvas) {
+  const int n = static_cast<int>(items.size());
+  const float crowd = n <= 3 ? 1.0f : (n == 4 ? 0.9f : (n == 5 ? 0.8f : 0.72f));
+  auto slot_x = [&](int k) { return line.x0 + (line.x1 - line.x0) * (k + 0.5f) / std::max(1, n); };
+  for (int pass = 1; pass >= 0; --pass) {
+    for (int k = pass; k < n; k += 2) {
+      DrawItem(env, items[k], slot_x(k), line.base_y - (pass == 1 && n > 3 ? 10.0f : 0.0f), crowd,
+               canvas);
     }
   }
+}
+
+// Floor lamps stand beside the receptacle, at the right edge.
+void DrawFloorLamps(const HouseholdEnv& env, int r, Canvas& canvas) {
+  const FloorPlan& plan = env.plan();
+  for (int l : env.LampsAt(r)) {
+    if (plan.lamps[l].type != LampType::kFloorLamp) continue;
+    canvas.BeginEntity(EntityKind::kLamp, plan.lamps[l].name, "floor lamp");
+    canvas.pen().Place(268, 200, 30, 92);
+    DrawLamp(canvas.pen(), LampType::kFloorLamp, env.lamp_on(l));
+    canvas.EndEntity();
+  }
+}
+
+// The view at a receptacle: the receptacle, what stands on it, and floor lamps beside it.
+void DrawReceptacleView(const HouseholdEnv& env, Rgb tone, Canvas& canvas) {
+  const StandingLine line = DrawCloseReceptacle(env, tone, canvas);
+  DrawItemRow(env, ItemsOnReceptacle(env, env.location()), line, canvas);
+  DrawFloorLamps(env, env.location(), canvas);
+}
+
+// The held object, in the bottom-right foreground over everything else.
+void DrawHeldObject(const HouseholdEnv& env, Canvas& canvas) {
+  const ObjectInstance& obj = env.game().objects[env.held()];
+  canvas.BeginEntity(EntityKind::kHeldObject, obj.name, Catalog::Get().object(obj.type).natural);
+  canvas.pen().Place(236, 266, 34, 34);
+  DrawObjectIcon(canvas.pen(), obj.type);
+  canvas.EndEntity();
+}
+
+// Scales the design-size frame to `size`; labels are resized without blending, so that every
+// pixel keeps one entity's label, and boxes are scaled outwards.
+void ResizeFrame(int size, Frame* frame) {
+  cv::Mat rgb, labels;
+  cv::resize(frame->rgb, rgb, cv::Size(size, size), 0, 0,
+             size < kDesign ? cv::INTER_AREA : cv::INTER_LINEAR);
+  cv::resize(frame->labels, labels, cv::Size(size, size), 0, 0, cv::INTER_NEAREST);
+  frame->rgb = rgb;
+  frame->labels = labels;
+  const double f = static_cast<double>(size) / kDesign;
+  for (auto& e : frame->entities) {
+    e.box = cv::Rect(cvFloor(e.box.x * f), cvFloor(e.box.y * f), cvCeil(e.box.width * f),
+                     cvCeil(e.box.height * f)) &
+            cv::Rect(0, 0, size, size);
+  }
+}
+
+}  // namespace
+
+Renderer::Renderer(int size) : size_(size) {}
+
+Frame Renderer::Render(const HouseholdEnv& env) const {
+  Frame frame;
+  PaintBackground(env, &frame);
+  const Rgb tone = FurnitureTone(env.plan());
+  Canvas canvas(&frame);
+  if (env.location() == kMiddleOfRoom) {
+    DrawRoomView(env, tone, canvas);
+  } else {
+    DrawReceptacleView(env, tone, canvas);
+  }
+  if (env.held() >= 0) DrawHeldObject(env, canvas);
+  frame.description = DescribeView(env);
+  if (size_ != kDesign) ResizeFrame(size_, &frame);
   return frame;
 }
 

@@ -164,6 +164,30 @@ absl::StatusOr<RawRecord> ReadRecord(int fd, int64_t pos, int64_t file_size,
   return r;
 }
 
+// Whether damage to record `r` at file position `pos` is a torn last record (a crash mid-append,
+// never acknowledged, safe to drop). DATA_LOSS when a corrupt length hides data after it.
+absl::StatusOr<bool> IsTornTail(int fd, const RawRecord& r, int64_t pos, int64_t file_size,
+                                int64_t delta, const std::string& path) {
+  switch (r.kind) {
+    case RawRecord::kOk:
+      return false;
+    case RawRecord::kTorn:
+      return true;
+    case RawRecord::kCorruptLength: {
+      // Only zeros after it: the file length reached the disk but the record did not.
+      absl::StatusOr<bool> zeros = AllZeroFrom(fd, pos, file_size, path);
+      if (!zeros.ok()) return zeros.status();
+      if (*zeros) return true;
+      return absl::DataLossError(absl::StrCat(
+          path, ": record at offset ", pos + delta, " (file byte ", pos, ") has a corrupt length; ",
+          file_size - pos, " bytes of the log follow and cannot be read"));
+    }
+    case RawRecord::kCorruptPayload:
+      return pos + r.size == file_size;  // the last record, written when the crash came
+  }
+  return false;
+}
+
 }  // namespace
 
 uint32_t Crc32c(absl::string_view data, uint32_t crc) { return viper::Crc32c(data, crc); }
@@ -227,23 +251,57 @@ absl::StatusOr<std::unique_ptr<EpisodeIntake>> EpisodeIntake::Open(const std::st
   return intake;
 }
 
+// Where the scan of the log's records stopped.
+struct EpisodeIntake::ReplayResult {
+  int64_t end = kHeaderSize;  // file position after the last intact record
+  bool torn = false;          // a torn record starts at `end` and runs to the end of the file
+  bool boundary = false;      // consumed_offset is the log's start or the end of a record
+};
+
 absl::Status EpisodeIntake::Replay(uint64_t consumed_offset) {
   absl::MutexLock write_lock(&write_mu_);
   absl::MutexLock lock(&mu_);
+  absl::StatusOr<int64_t> size = OpenLog();
+  if (!size.ok()) return size.status();
+  if (absl::Status s = ReadLogHeader(); !s.ok()) return s;
+  const int64_t consumed = static_cast<int64_t>(consumed_offset);
+  if (consumed < min_consumed_) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        path_, ": consumed_offset ", consumed, " is before the log's compaction point ",
+        min_consumed_, " (a checkpoint older than the last compaction, or another run's folder)"));
+  }
+  absl::StatusOr<ReplayResult> scan = ScanRecords(*size, consumed);
+  if (!scan.ok()) return scan.status();
+  // Checked before truncating, so a wrong checkpoint leaves the log as it was.
+  if (absl::Status s = CheckConsumedOffset(consumed, *scan); !s.ok()) return s;
+  if (scan->torn) {
+    if (absl::Status s = DropTornTail(scan->end, *size); !s.ok()) return s;
+  }
+  physical_end_ = scan->end;
+  end_ = scan->end + delta_;
+  consumed_ = consumed;
+  counters_.pending = pending_.size();
+  UpdatePendingGauge();
+  return absl::OkStatus();
+}
+
+absl::StatusOr<int64_t> EpisodeIntake::OpenLog() {
   fd_ = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
   if (fd_ < 0) return Errno(errno, "cannot open", path_);
   if (absl::Status s = LockFile(fd_, path_); !s.ok()) return s;
   absl::StatusOr<int64_t> size = FileSize(fd_, path_);
   if (!size.ok()) return size.status();
-  if (*size < kHeaderSize) {
-    // New log, or one whose creation was cut short (nothing in it was ever acknowledged).
-    if (*size > 0) Log(absl::StrCat(path_, ": rewriting a header cut short by a crash"));
-    if (::ftruncate(fd_, 0) != 0) return Errno(errno, "cannot truncate", path_);
-    if (absl::Status s = WriteAllAt(fd_, EncodeHeader(0, 0), 0, path_); !s.ok()) return s;
-    if (absl::Status s = SyncFd(fd_, path_); !s.ok()) return s;
-    if (absl::Status s = SyncDir(path_); !s.ok()) return s;
-    *size = kHeaderSize;
-  }
+  if (*size >= kHeaderSize) return *size;
+  // New log, or one whose creation was cut short (nothing in it was ever acknowledged).
+  if (*size > 0) Log(absl::StrCat(path_, ": rewriting a header cut short by a crash"));
+  if (::ftruncate(fd_, 0) != 0) return Errno(errno, "cannot truncate", path_);
+  if (absl::Status s = WriteAllAt(fd_, EncodeHeader(0, 0), 0, path_); !s.ok()) return s;
+  if (absl::Status s = SyncFd(fd_, path_); !s.ok()) return s;
+  if (absl::Status s = SyncDir(path_); !s.ok()) return s;
+  return kHeaderSize;
+}
+
+absl::Status EpisodeIntake::ReadLogHeader() {
   std::string header;
   if (absl::Status s = PReadAll(fd_, 0, kHeaderSize, &header, path_); !s.ok()) return s;
   if (std::memcmp(header.data(), kMagic, sizeof(kMagic)) != 0 ||
@@ -258,101 +316,92 @@ absl::Status EpisodeIntake::Replay(uint64_t consumed_offset) {
   }
   delta_ = static_cast<int64_t>(GetU64(header.data() + 16)) - kHeaderSize;
   min_consumed_ = static_cast<int64_t>(GetU64(header.data() + 24));
+  return absl::OkStatus();
+}
 
-  const int64_t consumed = static_cast<int64_t>(consumed_offset);
-  if (consumed < min_consumed_) {
-    return absl::FailedPreconditionError(absl::StrCat(
-        path_, ": consumed_offset ", consumed, " is before the log's compaction point ",
-        min_consumed_, " (a checkpoint older than the last compaction, or another run's folder)"));
-  }
-  bool boundary = consumed == kHeaderSize + delta_;
-  int64_t pos = kHeaderSize;
-  int64_t torn_at = -1;
-  while (pos < *size) {
-    absl::StatusOr<RawRecord> r = ReadRecord(fd_, pos, *size, path_);
+absl::StatusOr<EpisodeIntake::ReplayResult> EpisodeIntake::ScanRecords(int64_t size,
+                                                                       int64_t consumed) {
+  ReplayResult scan;
+  scan.boundary = consumed == kHeaderSize + delta_;
+  while (scan.end < size) {
+    absl::StatusOr<RawRecord> r = ReadRecord(fd_, scan.end, size, path_);
     if (!r.ok()) return r.status();
-    const int64_t at = pos + delta_;
-    if (r->kind == RawRecord::kTorn) {
-      torn_at = pos;
+    absl::StatusOr<bool> torn = IsTornTail(fd_, *r, scan.end, size, delta_, path_);
+    if (!torn.ok()) return torn.status();
+    if (*torn) {
+      scan.torn = true;
       break;
     }
-    if (r->kind == RawRecord::kCorruptLength) {
-      absl::StatusOr<bool> zeros = AllZeroFrom(fd_, pos, *size, path_);
-      if (!zeros.ok()) return zeros.status();
-      if (*zeros) {
-        torn_at = pos;
-        break;
-      }
-      return absl::DataLossError(absl::StrCat(path_, ": record at offset ", at, " (file byte ", pos,
-                                              ") has a corrupt length; ", *size - pos,
-                                              " bytes of the log follow and cannot be read"));
-    }
-    v1::WalRecord record;
-    if (r->kind == RawRecord::kOk && !record.ParseFromString(r->payload)) {
-      return absl::DataLossError(absl::StrCat(path_, ": record at offset ", at,
-                                              " passes its checksum but is not a WalRecord"));
-    }
-    if (r->kind == RawRecord::kCorruptPayload) {
-      if (pos + r->size == *size) {  // the last record, written when the crash came
-        torn_at = pos;
-        break;
-      }
-      if (!options_.skip_corrupt_records) {
-        return absl::DataLossError(absl::StrCat(
-            path_, ": record at offset ", at, " (", r->size,
-            " bytes) fails its checksum and valid records follow; an acknowledged episode is "
-            "damaged (set skip_corrupt_records to drop it and continue)"));
-      }
-      Log(absl::StrCat(path_, ": skipping corrupt record at offset ", at, " (", r->size,
-                       " bytes)"));
-      ++counters_.corrupt_records_skipped;
-      pos += r->size;
-      boundary = boundary || consumed == pos + delta_;
-      continue;
-    }
-    const int64_t end = at + r->size;
-    if (record.has_seen()) {
-      for (const v1::EpisodeId& id : record.seen().ids()) seen_.insert(protocol::FromProto(id));
-    } else if (record.has_episode()) {
-      protocol::EpisodeId id = protocol::FromProto(record.episode().id());
-      if (end <= consumed) {
-        if (seen_.insert(std::move(id)).second) ++counters_.replayed_consumed;
-      } else if (at >= consumed) {
-        if (seen_.insert(std::move(id)).second) {
-          pending_.push_back(Pending{protocol::FromProto(std::move(*record.mutable_episode())), end});
-          ++counters_.replayed_pending;
-        }
-      } else {
-        return absl::FailedPreconditionError(
-            absl::StrCat(path_, ": consumed_offset ", consumed, " falls inside the record at ", at,
-                         "..", end, " (not an offset this log handed out)"));
-      }
-    }
-    pos += r->size;
-    boundary = boundary || consumed == end;
+    const int64_t at = scan.end + delta_;
+    absl::Status s = r->kind == RawRecord::kCorruptPayload
+                         ? SkipCorruptRecord(at, r->size)
+                         : RestoreRecord(r->payload, at, at + r->size, consumed);
+    if (!s.ok()) return s;
+    scan.end += r->size;
+    scan.boundary = scan.boundary || consumed == scan.end + delta_;
   }
-  const int64_t valid_end = (torn_at >= 0 ? torn_at : pos) + delta_;
-  if (consumed > valid_end || !boundary) {
+  return scan;
+}
+
+absl::Status EpisodeIntake::SkipCorruptRecord(int64_t at, int64_t record_size) {
+  if (!options_.skip_corrupt_records) {
+    return absl::DataLossError(absl::StrCat(
+        path_, ": record at offset ", at, " (", record_size,
+        " bytes) fails its checksum and valid records follow; an acknowledged episode is "
+        "damaged (set skip_corrupt_records to drop it and continue)"));
+  }
+  Log(absl::StrCat(path_, ": skipping corrupt record at offset ", at, " (", record_size,
+                   " bytes)"));
+  ++counters_.corrupt_records_skipped;
+  return absl::OkStatus();
+}
+
+absl::Status EpisodeIntake::RestoreRecord(const std::string& payload, int64_t at, int64_t end,
+                                          int64_t consumed) {
+  v1::WalRecord record;
+  if (!record.ParseFromString(payload)) {
+    return absl::DataLossError(absl::StrCat(path_, ": record at offset ", at,
+                                            " passes its checksum but is not a WalRecord"));
+  }
+  if (record.has_seen()) {
+    for (const v1::EpisodeId& id : record.seen().ids()) seen_.insert(protocol::FromProto(id));
+  } else if (record.has_episode()) {
+    protocol::EpisodeId id = protocol::FromProto(record.episode().id());
+    if (end <= consumed) {  // trained on before the checkpoint: only remembered for dedup
+      if (seen_.insert(std::move(id)).second) ++counters_.replayed_consumed;
+    } else if (at >= consumed) {  // acknowledged, but its update was lost: pending again
+      if (seen_.insert(std::move(id)).second) {
+        pending_.push_back(Pending{protocol::FromProto(std::move(*record.mutable_episode())), end});
+        ++counters_.replayed_pending;
+      }
+    } else {
+      return absl::FailedPreconditionError(
+          absl::StrCat(path_, ": consumed_offset ", consumed, " falls inside the record at ", at,
+                       "..", end, " (not an offset this log handed out)"));
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status EpisodeIntake::CheckConsumedOffset(int64_t consumed, const ReplayResult& scan) const {
+  const int64_t valid_end = scan.end + delta_;
+  if (consumed > valid_end || !scan.boundary) {
     return absl::FailedPreconditionError(
         absl::StrCat(path_, ": consumed_offset ", consumed,
                      consumed > valid_end ? " is beyond the end of the log at "
                                           : " is not a record boundary of the log ending at ",
                      valid_end, " (wrong run folder or checkpoint?)"));
   }
-  if (torn_at >= 0) {
-    Log(absl::StrCat(path_, ": dropping a torn record at offset ", torn_at + delta_, " (",
-                     *size - torn_at,
-                     " bytes, written when the learner stopped mid-append; never acknowledged)"));
-    if (::ftruncate(fd_, torn_at) != 0) return Errno(errno, "cannot truncate", path_);
-    if (absl::Status s = SyncFd(fd_, path_); !s.ok()) return s;
-    counters_.truncated_bytes = static_cast<uint64_t>(*size - torn_at);
-    pos = torn_at;
-  }
-  physical_end_ = pos;
-  end_ = pos + delta_;
-  consumed_ = consumed;
-  counters_.pending = pending_.size();
-  UpdatePendingGauge();
+  return absl::OkStatus();
+}
+
+absl::Status EpisodeIntake::DropTornTail(int64_t torn_at, int64_t size) {
+  Log(absl::StrCat(path_, ": dropping a torn record at offset ", torn_at + delta_, " (",
+                   size - torn_at,
+                   " bytes, written when the learner stopped mid-append; never acknowledged)"));
+  if (::ftruncate(fd_, torn_at) != 0) return Errno(errno, "cannot truncate", path_);
+  if (absl::Status s = SyncFd(fd_, path_); !s.ok()) return s;
+  counters_.truncated_bytes = static_cast<uint64_t>(size - torn_at);
   return absl::OkStatus();
 }
 

@@ -133,7 +133,31 @@ class EpisodeIntake {
   struct ReplayResult;
 
   EpisodeIntake(std::string path, EpisodeIntakeOptions options);
+  // Open's replay of the log, in steps: open and lock it, read its header, scan the records
+  // (rebuilding seen_, pending_ and the replay counters), check consumed_offset against them and
+  // drop a torn tail.
   absl::Status Replay(uint64_t consumed_offset);
+  // Opens and locks the log, writing the header of a new one; returns the file size.
+  absl::StatusOr<int64_t> OpenLog() ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_);
+  // Validates the file header and sets delta_ and min_consumed_ from it.
+  absl::Status ReadLogHeader() ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_, mu_);
+  // Reads the records of a file of `size` bytes up to the end or a torn tail.
+  absl::StatusOr<ReplayResult> ScanRecords(int64_t size, int64_t consumed)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_, mu_);
+  // A record in the middle of the log whose payload fails its checksum (`at`: logical offset):
+  // DATA_LOSS unless options_.skip_corrupt_records, else logged and counted.
+  absl::Status SkipCorruptRecord(int64_t at, int64_t record_size)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Adds an intact record spanning logical offsets [at, end) to seen_ and, when it lies after
+  // `consumed`, to pending_; FAILED_PRECONDITION when `consumed` falls inside it.
+  absl::Status RestoreRecord(const std::string& payload, int64_t at, int64_t end, int64_t consumed)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // FAILED_PRECONDITION unless `consumed` is a record boundary of the intact part of the log.
+  absl::Status CheckConsumedOffset(int64_t consumed, const ReplayResult& scan) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Truncates the file at `torn_at` (a file position) and counts the bytes dropped.
+  absl::Status DropTornTail(int64_t torn_at, int64_t size)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(write_mu_, mu_);
   void Log(absl::string_view line) const;
   void UpdatePendingGauge() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 

@@ -162,7 +162,182 @@ SafetensorsFile::~SafetensorsFile() {
   if (map_ != nullptr) ::munmap(const_cast<uint8_t*>(map_), map_size_);
 }
 
+namespace {
+
+// Parses the JSON header, refusing duplicate top-level keys: they would silently shadow each other
+// in the parsed object.
+absl::StatusOr<Json> ParseHeaderJson(absl::string_view text, const std::string& path) {
+  std::string duplicate;
+  std::set<std::string> seen;
+  Json::parser_callback_t on_event = [&](int depth, Json::parse_event_t event, Json& parsed) {
+    if (depth == 1 && event == Json::parse_event_t::key && duplicate.empty()) {
+      std::string key = parsed.get<std::string>();
+      if (!seen.insert(key).second) duplicate = std::move(key);
+    }
+    return true;
+  };
+  Json header;
+  try {
+    header = Json::parse(text.data(), text.data() + text.size(), on_event);
+  } catch (const Json::exception& e) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("header of ", path, " is not valid JSON: ", e.what()));
+  }
+  if (!header.is_object()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("header of ", path, " is not a JSON object (got ", header.type_name(), ")"));
+  }
+  if (!duplicate.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("header of ", path, " lists ", duplicate, " more than once"));
+  }
+  return header;
+}
+
+// Adds the string-to-string `__metadata__` entry (null means none) to `metadata`.
+absl::Status ReadMetadata(const Json& entry, const std::string& path,
+                          std::map<std::string, std::string>* metadata) {
+  if (entry.is_null()) return absl::OkStatus();
+  if (!entry.is_object()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("__metadata__ in ", path, " must be an object, got ", entry.type_name()));
+  }
+  for (auto& [key, value] : entry.items()) {
+    if (!value.is_string()) {
+      return absl::InvalidArgumentError(absl::StrCat("__metadata__ key ", key, " in ", path,
+                                                     " must map to a string, got ", value.dump()));
+    }
+    (*metadata)[key] = value.get<std::string>();
+  }
+  return absl::OkStatus();
+}
+
+// The fields of one tensor entry, present and of the right JSON type.
+struct EntryFields {
+  const Json* dtype;
+  const Json* shape;
+  const Json* offsets;
+};
+
+// `where` names the tensor and the file in messages.
+absl::StatusOr<EntryFields> FindEntryFields(const Json& entry, const std::string& where) {
+  if (!entry.is_object()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(where, ": entry must be an object, got ", entry.type_name()));
+  }
+  auto dtype_it = entry.find("dtype");
+  auto shape_it = entry.find("shape");
+  auto offsets_it = entry.find("data_offsets");
+  if (dtype_it == entry.end() || !dtype_it->is_string()) {
+    return absl::InvalidArgumentError(absl::StrCat(where, ": missing string field 'dtype'"));
+  }
+  if (shape_it == entry.end() || !shape_it->is_array()) {
+    return absl::InvalidArgumentError(absl::StrCat(where, ": missing array field 'shape'"));
+  }
+  if (offsets_it == entry.end() || !offsets_it->is_array() || offsets_it->size() != 2) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(where, ": 'data_offsets' must be an array [begin, end]"));
+  }
+  return EntryFields{&*dtype_it, &*shape_it, &*offsets_it};
+}
+
+// Unimplemented for dtypes the format defines but this runtime cannot hold, so the caller learns
+// the file is valid but unsupported rather than corrupt.
+absl::StatusOr<const DtypeSpec*> LookUpDtype(const std::string& dtype, const std::string& where) {
+  const DtypeSpec* spec = FindDtype(dtype);
+  if (spec != nullptr) return spec;
+  if (IsSpecDtypeWeCannotLoad(dtype)) {
+    return absl::UnimplementedError(absl::StrCat(
+        where, " has dtype ", dtype,
+        ", which this runtime does not support (FP8/FP6/FP4/complex checkpoints cannot be "
+        "loaded; use a BF16/F16/F32 export)"));
+  }
+  return absl::InvalidArgumentError(absl::StrCat(where, ": unknown dtype '", dtype, "'"));
+}
+
+// Fills `dims` and returns the element count; every dimension must fit int64 (torch sizes).
+absl::StatusOr<uint64_t> ParseShape(const Json& shape, const std::string& where,
+                                    std::vector<int64_t>* dims) {
+  uint64_t numel = 1;
+  for (const Json& dim : shape) {
+    VIPER_ASSIGN_OR_RETURN(uint64_t d, NonNegativeInt(dim, absl::StrCat(where, ": shape entry")));
+    if (d > static_cast<uint64_t>(std::numeric_limits<int64_t>::max()) ||
+        !CheckedMul(numel, d, &numel)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(where, ": shape overflows a 64-bit element count"));
+    }
+    dims->push_back(static_cast<int64_t>(d));
+  }
+  return numel;
+}
+
+// Sets info->data_begin/data_end after checking that they lie in the buffer and span exactly the
+// `nbytes` that info->dtype and info->shape need.
+absl::Status ParseOffsets(const Json& offsets, const std::string& where, uint64_t data_size,
+                          uint64_t nbytes, TensorInfo* info) {
+  VIPER_ASSIGN_OR_RETURN(info->data_begin,
+                         NonNegativeInt(offsets[0], absl::StrCat(where, ": begin offset")));
+  VIPER_ASSIGN_OR_RETURN(info->data_end,
+                         NonNegativeInt(offsets[1], absl::StrCat(where, ": end offset")));
+  if (info->data_begin > info->data_end) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "%s: data_offsets [%d, %d] begin after they end", where, info->data_begin, info->data_end));
+  }
+  if (info->data_end > data_size) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("%s: data_offsets [%d, %d] run past the end of the %d-byte data buffer",
+                        where, info->data_begin, info->data_end, data_size));
+  }
+  if (info->data_end - info->data_begin != nbytes) {
+    return absl::InvalidArgumentError(
+        absl::StrFormat("%s: dtype %s shape %s needs %d bytes but data_offsets [%d, %d] span %d",
+                        where, info->dtype, ShapeString(info->shape), nbytes, info->data_begin,
+                        info->data_end, info->data_end - info->data_begin));
+  }
+  return absl::OkStatus();
+}
+
+// One validated tensor entry; `data` is the file's data buffer, which the offsets index.
+absl::StatusOr<TensorInfo> ParseTensorEntry(const std::string& name, const Json& entry,
+                                            const std::string& path,
+                                            absl::Span<const uint8_t> data) {
+  const std::string where = absl::StrCat("tensor ", name, " in ", path);
+  VIPER_ASSIGN_OR_RETURN(EntryFields fields, FindEntryFields(entry, where));
+  TensorInfo info;
+  info.dtype = fields.dtype->get<std::string>();
+  VIPER_ASSIGN_OR_RETURN(const DtypeSpec* spec, LookUpDtype(info.dtype, where));
+  VIPER_ASSIGN_OR_RETURN(uint64_t numel, ParseShape(*fields.shape, where, &info.shape));
+  uint64_t nbytes = 0;
+  if (!CheckedMul(numel, spec->size, &nbytes)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(where, ": shape ", ShapeString(info.shape), " overflows a 64-bit byte count"));
+  }
+  VIPER_RETURN_IF_ERROR(ParseOffsets(*fields.offsets, where, data.size(), nbytes, &info));
+  info.bytes = absl::MakeConstSpan(data.data() + info.data_begin, nbytes);
+  return info;
+}
+
+}  // namespace
+
 absl::Status SafetensorsFile::Parse() {
+  VIPER_RETURN_IF_ERROR(MapFile());
+  VIPER_ASSIGN_OR_RETURN(absl::string_view header_text, LocateHeader());
+  VIPER_ASSIGN_OR_RETURN(Json header, ParseHeaderJson(header_text, path_));
+  // Entries in the header's (sorted) key order, so the first bad one is the one reported.
+  for (auto& [name, entry] : header.items()) {
+    if (name == kMetadataKey) {
+      VIPER_RETURN_IF_ERROR(ReadMetadata(entry, path_, &metadata_));
+      continue;
+    }
+    VIPER_ASSIGN_OR_RETURN(
+        TensorInfo info,
+        ParseTensorEntry(name, entry, path_, absl::MakeConstSpan(data_, data_size_)));
+    tensors_.emplace(name, std::move(info));
+  }
+  return CheckTensorsTileBuffer();
+}
+
+absl::Status SafetensorsFile::MapFile() {
   const std::string& path = path_;
   int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
   if (fd < 0) {
@@ -194,134 +369,29 @@ absl::Status SafetensorsFile::Parse() {
   }
   map_ = static_cast<const uint8_t*>(map);
   map_size_ = file_size;
+  return absl::OkStatus();
+}
 
+absl::StatusOr<absl::string_view> SafetensorsFile::LocateHeader() {
+  const uint64_t file_size = map_size_;
   uint64_t header_len = 0;
   std::memcpy(&header_len, map_, 8);  // little-endian host (checked at compile time)
   if (header_len > kMaxHeaderBytes) {
     return absl::InvalidArgumentError(absl::StrFormat(
         "header length %d in %s exceeds the %d-byte limit (corrupt or not a safetensors file)",
-        header_len, path, kMaxHeaderBytes));
+        header_len, path_, kMaxHeaderBytes));
   }
   if (header_len > file_size - 8) {
     return absl::InvalidArgumentError(
         absl::StrFormat("header length %d in %s runs past the end of the file (%d bytes)",
-                        header_len, path, file_size));
+                        header_len, path_, file_size));
   }
-  const char* header_begin = reinterpret_cast<const char*>(map_ + 8);
-  const char* header_end = header_begin + header_len;
   data_ = map_ + 8 + header_len;
   data_size_ = file_size - 8 - header_len;
+  return absl::string_view(reinterpret_cast<const char*>(map_ + 8), header_len);
+}
 
-  // Duplicate top-level keys would silently shadow each other in the parsed object.
-  std::string duplicate;
-  std::set<std::string> seen;
-  Json::parser_callback_t on_event = [&](int depth, Json::parse_event_t event, Json& parsed) {
-    if (depth == 1 && event == Json::parse_event_t::key && duplicate.empty()) {
-      std::string key = parsed.get<std::string>();
-      if (!seen.insert(key).second) duplicate = std::move(key);
-    }
-    return true;
-  };
-  Json header;
-  try {
-    header = Json::parse(header_begin, header_end, on_event);
-  } catch (const Json::exception& e) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("header of ", path, " is not valid JSON: ", e.what()));
-  }
-  if (!header.is_object()) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("header of ", path, " is not a JSON object (got ", header.type_name(), ")"));
-  }
-  if (!duplicate.empty()) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("header of ", path, " lists ", duplicate, " more than once"));
-  }
-
-  for (auto& [name, entry] : header.items()) {
-    if (name == kMetadataKey) {
-      if (entry.is_null()) continue;
-      if (!entry.is_object()) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("__metadata__ in ", path, " must be an object, got ", entry.type_name()));
-      }
-      for (auto& [key, value] : entry.items()) {
-        if (!value.is_string()) {
-          return absl::InvalidArgumentError(absl::StrCat(
-              "__metadata__ key ", key, " in ", path, " must map to a string, got ", value.dump()));
-        }
-        metadata_[key] = value.get<std::string>();
-      }
-      continue;
-    }
-    const std::string where = absl::StrCat("tensor ", name, " in ", path);
-    if (!entry.is_object()) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(where, ": entry must be an object, got ", entry.type_name()));
-    }
-    auto dtype_it = entry.find("dtype");
-    auto shape_it = entry.find("shape");
-    auto offsets_it = entry.find("data_offsets");
-    if (dtype_it == entry.end() || !dtype_it->is_string()) {
-      return absl::InvalidArgumentError(absl::StrCat(where, ": missing string field 'dtype'"));
-    }
-    if (shape_it == entry.end() || !shape_it->is_array()) {
-      return absl::InvalidArgumentError(absl::StrCat(where, ": missing array field 'shape'"));
-    }
-    if (offsets_it == entry.end() || !offsets_it->is_array() || offsets_it->size() != 2) {
-      return absl::InvalidArgumentError(
-          absl::StrCat(where, ": 'data_offsets' must be an array [begin, end]"));
-    }
-    TensorInfo info;
-    info.dtype = dtype_it->get<std::string>();
-    const DtypeSpec* spec = FindDtype(info.dtype);
-    if (spec == nullptr) {
-      if (IsSpecDtypeWeCannotLoad(info.dtype)) {
-        return absl::UnimplementedError(absl::StrCat(
-            where, " has dtype ", info.dtype,
-            ", which this runtime does not support (FP8/FP6/FP4/complex checkpoints cannot be "
-            "loaded; use a BF16/F16/F32 export)"));
-      }
-      return absl::InvalidArgumentError(absl::StrCat(where, ": unknown dtype '", info.dtype, "'"));
-    }
-    uint64_t numel = 1;
-    for (const Json& dim : *shape_it) {
-      VIPER_ASSIGN_OR_RETURN(uint64_t d, NonNegativeInt(dim, absl::StrCat(where, ": shape entry")));
-      if (d > static_cast<uint64_t>(std::numeric_limits<int64_t>::max()) ||
-          !CheckedMul(numel, d, &numel)) {
-        return absl::InvalidArgumentError(
-            absl::StrCat(where, ": shape overflows a 64-bit element count"));
-      }
-      info.shape.push_back(static_cast<int64_t>(d));
-    }
-    uint64_t nbytes = 0;
-    if (!CheckedMul(numel, spec->size, &nbytes)) {
-      return absl::InvalidArgumentError(absl::StrCat(where, ": shape ", ShapeString(info.shape),
-                                                     " overflows a 64-bit byte count"));
-    }
-    VIPER_ASSIGN_OR_RETURN(info.data_begin,
-                           NonNegativeInt((*offsets_it)[0], absl::StrCat(where, ": begin offset")));
-    VIPER_ASSIGN_OR_RETURN(info.data_end,
-                           NonNegativeInt((*offsets_it)[1], absl::StrCat(where, ": end offset")));
-    if (info.data_begin > info.data_end) {
-      return absl::InvalidArgumentError(absl::StrFormat(
-          "%s: data_offsets [%d, %d] begin after they end", where, info.data_begin, info.data_end));
-    }
-    if (info.data_end > data_size_) {
-      return absl::InvalidArgumentError(
-          absl::StrFormat("%s: data_offsets [%d, %d] run past the end of the %d-byte data buffer",
-                          where, info.data_begin, info.data_end, data_size_));
-    }
-    if (info.data_end - info.data_begin != nbytes) {
-      return absl::InvalidArgumentError(
-          absl::StrFormat("%s: dtype %s shape %s needs %d bytes but data_offsets [%d, %d] span %d",
-                          where, info.dtype, ShapeString(info.shape), nbytes, info.data_begin,
-                          info.data_end, info.data_end - info.data_begin));
-    }
-    info.bytes = absl::MakeConstSpan(data_ + info.data_begin, nbytes);
-    tensors_.emplace(name, std::move(info));
-  }
-
+absl::Status SafetensorsFile::CheckTensorsTileBuffer() const {
   // The spec requires the tensors to tile the buffer exactly (no overlaps, holes or tail), which
   // rules out polyglot files hiding other content.
   std::vector<std::pair<const std::string*, const TensorInfo*>> by_offset;
@@ -336,22 +406,23 @@ absl::Status SafetensorsFile::Parse() {
   for (const auto& [name, info] : by_offset) {
     if (info->data_begin < covered) {
       return absl::InvalidArgumentError(absl::StrFormat(
-          "tensors %s and %s in %s overlap (bytes [%d, %d) and [%d, %d))", *previous, *name, path,
+          "tensors %s and %s in %s overlap (bytes [%d, %d) and [%d, %d))", *previous, *name, path_,
           tensors_.find(*previous)->second.data_begin, covered, info->data_begin, info->data_end));
     }
     if (info->data_begin > covered) {
       return absl::InvalidArgumentError(
           absl::StrFormat("%s leaves bytes [%d, %d) of its data buffer unused before tensor %s",
-                          path, covered, info->data_begin, *name));
+                          path_, covered, info->data_begin, *name));
     }
     covered = info->data_end;
     previous = name;
   }
   if (covered != data_size_) {
+    const uint64_t header_len = map_size_ - 8 - data_size_;
     return absl::InvalidArgumentError(absl::StrFormat(
         "%s has %d bytes after the last tensor's data (the file is %d bytes; header and "
         "tensors account for %d)",
-        path, data_size_ - covered, file_size, 8 + header_len + covered));
+        path_, data_size_ - covered, map_size_, 8 + header_len + covered));
   }
   return absl::OkStatus();
 }

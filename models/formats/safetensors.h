@@ -80,7 +80,13 @@ class SafetensorsFile : public std::enable_shared_from_this<SafetensorsFile> {
 
  private:
   explicit SafetensorsFile(std::string path) : path_(std::move(path)) {}
+  // Parse maps the file, then validates the header and fills tensors_ and metadata_ in steps.
   absl::Status Parse();
+  absl::Status MapFile();  // sets map_ and map_size_
+  // Checks the 8-byte header length, sets data_ and data_size_, returns the JSON header text.
+  absl::StatusOr<absl::string_view> LocateHeader();
+  // No overlaps, holes or trailing bytes between the tensors in tensors_.
+  absl::Status CheckTensorsTileBuffer() const;
   absl::StatusOr<at::Tensor> GetImpl(absl::string_view name, bool allow_view) const;
 
   std::string path_;
