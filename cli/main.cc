@@ -17,6 +17,7 @@ struct Subcommand {
 
 const std::vector<Subcommand>& Subcommands() {
   using namespace viper::cli;
+  namespace bench = viper::bench;
   static const auto* const kCommands = new std::vector<Subcommand>{
       {{"env", "stats"}, "split sizes, task and floor-plan statistics", EnvStats},
       {{"env", "play"}, "play a game interactively, saving each frame as PNG", EnvPlay},
