@@ -18,9 +18,11 @@
 #include <deque>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <random>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
@@ -30,7 +32,8 @@
 #include "absl/time/time.h"
 #include "grpcpp/channel.h"
 #include "grpcpp/client_context.h"
-#include "learner/episode.h"
+#include "grpcpp/support/status.h"
+#include "protocol/episode.h"
 #include "proto/learner.grpc.pb.h"
 
 namespace viper::actor {
@@ -61,7 +64,7 @@ struct EpisodeOutboxOptions {
   // episode larger than this is dropped as rejected (the learner would refuse it anyway).
   size_t max_batch_bytes = 16 << 20;
   absl::Duration call_deadline = absl::Seconds(10);
-  // Push checks rl::ValidateEpisode (off only in tests of the learner's REJECTED path).
+  // Push checks protocol::ValidateEpisode (off only in tests of the learner's REJECTED path).
   bool validate_on_push = true;
   RetryOptions retry;
   // One line per notable event (rejected episode, call failures). Empty: stderr.
@@ -89,12 +92,12 @@ class EpisodeOutbox {
   EpisodeOutbox(const EpisodeOutbox&) = delete;
   EpisodeOutbox& operator=(const EpisodeOutbox&) = delete;
 
-  // Queues `episode`. INVALID_ARGUMENT (not queued) when it fails rl::ValidateEpisode, which the
+  // Queues `episode`. INVALID_ARGUMENT (not queued) when it fails protocol::ValidateEpisode, which the
   // learner would reject it for. When max_episodes are unacknowledged, waits up to `wait` for room
   // (the learner acknowledging older ones) and then returns RESOURCE_EXHAUSTED without queueing it;
   // the default, no wait, lets the acting loop decide whether to stall or drop. FAILED_PRECONDITION
   // after Stop().
-  absl::Status Push(rl::Episode episode, absl::Duration wait = absl::ZeroDuration());
+  absl::Status Push(protocol::Episode episode, absl::Duration wait = absl::ZeroDuration());
 
   // Waits until every episode pushed so far is acknowledged or dropped; DEADLINE_EXCEEDED (with
   // the number still queued) after `timeout`.
@@ -108,7 +111,45 @@ class EpisodeOutbox {
   OutboxCounters counters() const;
 
  private:
+  // What the sender thread carries from one call to the next; only that thread touches it.
+  struct SenderState {
+    absl::Duration backoff;  // the wait before the next retry
+    size_t batch_limit = 0;  // episodes per call; halved when the learner refuses a batch
+    int failures_in_row = 0;
+  };
+
+  // One call per turn: wait for episodes, build a request, send it, handle the acks or the error,
+  // and back off after a failure.
   void SenderLoop();
+  // Fills `batch` with the oldest queued episodes, at most `limit`; false when stopping.
+  bool WaitForBatch(size_t limit, std::vector<const protocol::Episode*>* batch)
+      ABSL_LOCKS_EXCLUDED(mu_);
+  // The longest prefix of `batch` within max_batch_bytes; false when its first episode alone is
+  // larger.
+  bool BuildRequest(const std::vector<const protocol::Episode*>& batch,
+                    learner::v1::SubmitRequest* request) const;
+  // Sets the deadline and token and registers the call for Stop() to cancel; false when stopping.
+  bool PrepareCall(grpc::ClientContext* context, size_t n) ABSL_LOCKS_EXCLUDED(mu_);
+  // Applies the outcome of a call of `n` episodes; returns how long to back off before the next
+  // call, or nullopt to send it at once.
+  std::optional<absl::Duration> HandleCallResult(const grpc::Status& status,
+                                                 const learner::v1::SubmitResponse& response,
+                                                 size_t n, SenderState* state)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // One ack per episode sent, in order, each with a status.
+  bool AcksMatchBatch(const learner::v1::SubmitResponse& response, size_t n) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Removes the `n` acknowledged episodes from the queue and counts them.
+  void ApplyAcks(const learner::v1::SubmitResponse& response, size_t n)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // INVALID_ARGUMENT for the whole request: halve the batch, or drop a single episode.
+  void HandleRefusedRequest(const grpc::Status& status, size_t n, SenderState* state)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Counts a failed call and returns the backoff to wait, growing the next one.
+  absl::Duration CountFailedCall(const grpc::Status& status, size_t n, SenderState* state)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Drops the oldest queued episode as rejected; `why` ends the log line.
+  void DropFront(absl::string_view why) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Sleeps for a jittered `backoff`, waking early on Stop(); false when stopping.
   bool Backoff(absl::Duration backoff);
   void Log(absl::string_view line) const;
@@ -120,7 +161,7 @@ class EpisodeOutbox {
   mutable absl::Mutex mu_;
   absl::CondVar cv_;  // queue changed, or stopping
   // Oldest first; the sender's batch is always a prefix, removed once its acks arrive.
-  std::deque<rl::Episode> queue_ ABSL_GUARDED_BY(mu_);
+  std::deque<protocol::Episode> queue_ ABSL_GUARDED_BY(mu_);
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   grpc::ClientContext* in_flight_ ABSL_GUARDED_BY(mu_) = nullptr;
   OutboxCounters counters_ ABSL_GUARDED_BY(mu_);
@@ -157,12 +198,12 @@ class WeightWatcher {
 
   // The newest complete version received; null until the first. Lock-free (atomic load), so the
   // acting loop may call it every step.
-  std::shared_ptr<const rl::WeightSet> Latest() const;
+  std::shared_ptr<const protocol::WeightSet> Latest() const;
   int64_t latest_version() const;  // -1 until the first, or options.have_version
 
   // Latest() once its version is >= `version`; DEADLINE_EXCEEDED after `timeout`, CANCELLED after
   // Stop().
-  absl::StatusOr<std::shared_ptr<const rl::WeightSet>> WaitForVersion(int64_t version,
+  absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> WaitForVersion(int64_t version,
                                                                       absl::Duration timeout);
 
   void Stop();  // cancels the stream and ends the thread; idempotent
@@ -176,7 +217,7 @@ class WeightWatcher {
   std::unique_ptr<learner::v1::LearnerService::Stub> stub_;
   const WeightWatcherOptions options_;
 
-  std::shared_ptr<const rl::WeightSet> latest_;  // std::atomic_load / std::atomic_store only
+  std::shared_ptr<const protocol::WeightSet> latest_;  // std::atomic_load / std::atomic_store only
 
   mutable absl::Mutex mu_;
   absl::CondVar cv_;  // new version, or stopping

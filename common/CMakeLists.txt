@@ -1,3 +1,6 @@
+# Shared vocabulary of every module (namespace viper): flags, file I/O (durable writes, fsync, locks,
+# CRC-32C), hashing, a parallel runner, process statistics, Status macros, numeric range predicates
+# (validation.h). Its subfolders: metrics/ (Prometheus) and grpc/ (auth, server start-up).
 add_library(viper_common
   cli_args.cc
   file_io.cc
@@ -10,5 +13,5 @@ target_link_libraries(viper_common PUBLIC
   absl::status absl::statusor absl::strings absl::str_format absl::synchronization
   absl::flat_hash_map absl::time
   OpenSSL::Crypto Threads::Threads)
-include(metrics.cmake OPTIONAL)
-include(grpc_auth.cmake)
+add_subdirectory(metrics)
+add_subdirectory(grpc)

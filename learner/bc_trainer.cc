@@ -14,6 +14,7 @@
 #include "common/file_io.h"
 #include "common/random.h"
 #include "common/status_macros.h"
+#include "common/validation.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::learner {
@@ -50,7 +51,7 @@ struct BatchLoss {
 };
 
 absl::StatusOr<BatchLoss> ChosenNll(const agent::Policy& policy,
-                                    const std::vector<const rl::StepRecord*>& batch, bool with_lm) {
+                                    const std::vector<const protocol::StepRecord*>& batch, bool with_lm) {
   std::vector<agent::Decision> decisions;
   std::vector<int64_t> chosen;
   for (const auto* s : batch) {
@@ -68,7 +69,7 @@ absl::StatusOr<BatchLoss> ChosenNll(const agent::Policy& policy,
 
 // The command's verb ("go", "take", "put", "heat", ...): accuracy per verb says which decisions
 // the policy has not learned yet.
-std::string Verb(const rl::StepRecord& s) {
+std::string Verb(const protocol::StepRecord& s) {
   if (s.chosen < 0 || s.chosen >= static_cast<int>(s.candidates.size())) return "?";
   const std::string& a = s.candidates[s.chosen];
   return a.substr(0, a.find(' '));
@@ -77,12 +78,12 @@ std::string Verb(const rl::StepRecord& s) {
 }  // namespace
 
 absl::StatusOr<std::pair<double, double>> EvaluateNll(const agent::Policy& policy,
-                                                      const std::vector<rl::StepRecord>& steps,
+                                                      const std::vector<protocol::StepRecord>& steps,
                                                       int batch_size) {
   torch::NoGradGuard no_grad;
   double nll = 0, hits = 0;
   for (size_t i = 0; i < steps.size(); i += batch_size) {
-    std::vector<const rl::StepRecord*> batch;
+    std::vector<const protocol::StepRecord*> batch;
     for (size_t k = i; k < std::min(steps.size(), i + batch_size); ++k) batch.push_back(&steps[k]);
     VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(policy, batch, /*with_lm=*/false));
     nll += r.nll.sum().item<double>();
@@ -102,7 +103,7 @@ struct PaddedShape {
 
 size_t Words(const std::string& s) { return std::count(s.begin(), s.end(), ' ') + 1; }
 
-PaddedShape ShapeOf(const rl::StepRecord& s) {
+PaddedShape ShapeOf(const protocol::StepRecord& s) {
   PaddedShape shape;
   shape.candidates = s.candidates.size();
   for (const auto& c : s.candidates)
@@ -114,7 +115,7 @@ PaddedShape ShapeOf(const rl::StepRecord& s) {
 
 }  // namespace
 
-std::vector<std::vector<size_t>> EpochBatches(const std::vector<rl::StepRecord>& steps,
+std::vector<std::vector<size_t>> EpochBatches(const std::vector<protocol::StepRecord>& steps,
                                               int batch_size, int length_group_batches, Rng* rng) {
   TORCH_CHECK(batch_size > 0, "EpochBatches needs a positive batch size");
   std::vector<size_t> order(steps.size());
@@ -152,13 +153,13 @@ absl::Status ValidateBcOptions(const BcOptions& o) {
   auto bad = [](const std::string& what) { return absl::InvalidArgumentError(what); };
   if (o.epochs < 1) return bad("BC needs at least 1 epoch");
   if (o.batch_size < 1) return bad("BC batch size must be at least 1");
-  if (!(o.learning_rate > 0) || !std::isfinite(o.learning_rate))
+  if (!IsFinitePositive(o.learning_rate))
     return bad("BC learning rate must be a finite number > 0");
   if (o.lr_schedule != "constant" && o.lr_schedule != "cosine")
     return bad("BC learning-rate schedule must be constant or cosine, not \"" + o.lr_schedule + "\"");
   if (o.length_group_batches < 0) return bad("BC length grouping must be 0 (off) or a number of batches");
-  if (!(o.minutes >= 0) || !std::isfinite(o.minutes)) return bad("BC minutes must be a finite number >= 0 (0 = no limit)");
-  if (!(o.lm_weight >= 0) || !std::isfinite(o.lm_weight)) return bad("BC LM weight must be a finite number >= 0");
+  if (!IsFiniteNonNegative(o.minutes)) return bad("BC minutes must be a finite number >= 0 (0 = no limit)");
+  if (!IsFiniteNonNegative(o.lm_weight)) return bad("BC LM weight must be a finite number >= 0");
   if (o.eval_games < 0) return bad("BC eval games must be >= 0 (0 = all)");
   return absl::OkStatus();
 }
@@ -197,7 +198,7 @@ absl::StatusOr<BcResult> TrainBehaviourCloning(agent::Policy* policy, const Demo
     double loss_sum = 0, lm_sum = 0;
     std::map<std::string, std::pair<int, int>> by_verb;  // verb -> (hits, decisions)
     for (const auto& indices : batches) {
-      std::vector<const rl::StepRecord*> batch;
+      std::vector<const protocol::StepRecord*> batch;
       for (size_t k : indices) batch.push_back(&demos.steps[k]);
       VIPER_ASSIGN_OR_RETURN(auto r, ChosenNll(*policy, batch, o.lm_weight > 0));
       auto loss = r.nll.mean();
