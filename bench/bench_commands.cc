@@ -11,15 +11,6 @@
 
 namespace viper::bench {
 
-using cli::AddCaptionServerFlags;
-using cli::AddEnvFlags;
-using cli::AddThreadsFlag;
-using cli::ApplyThreadsFlag;
-using cli::CaptionServerOptionsFromFlags;
-using cli::EnvOptionsFromFlags;
-using cli::Fail;
-using cli::ParseOrExit;
-
 using nlohmann::json;
 
 namespace {

@@ -6,7 +6,16 @@
 
 namespace viper::bench {
 
+// What every command shares (cli/flags/command_flags.h), by its short name.
+using cli::AddCaptionServerFlags;
+using cli::AddEnvFlags;
+using cli::AddThreadsFlag;
+using cli::ApplyThreadsFlag;
 using cli::Args;
+using cli::CaptionServerOptionsFromFlags;
+using cli::EnvOptionsFromFlags;
+using cli::Fail;
+using cli::ParseOrExit;
 
 int BenchEnv(const Args& args);        // environment steps/s, batched and threaded
 int BenchScorer(const Args& args);     // the action scorer (naive, shared-prefix, trie) and PPO's update

@@ -15,15 +15,6 @@
 #include "nlohmann/json.hpp"
 
 namespace viper::bench {
-
-using cli::AddCaptionServerFlags;
-using cli::AddEnvFlags;
-using cli::AddThreadsFlag;
-using cli::ApplyThreadsFlag;
-using cli::CaptionServerOptionsFromFlags;
-using cli::EnvOptionsFromFlags;
-using cli::Fail;
-using cli::ParseOrExit;
 namespace {
 
 using nlohmann::json;

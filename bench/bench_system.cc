@@ -28,15 +28,6 @@
 
 namespace viper::bench {
 
-using cli::AddCaptionServerFlags;
-using cli::AddEnvFlags;
-using cli::AddThreadsFlag;
-using cli::ApplyThreadsFlag;
-using cli::CaptionServerOptionsFromFlags;
-using cli::EnvOptionsFromFlags;
-using cli::Fail;
-using cli::ParseOrExit;
-
 namespace {
 
 // Mistral-7B: 32 layers, hidden 4096, 8 KV heads of 128 -> k/v project to 1024.
