@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/string_view.h"
+#include "common/validation.h"
 
 namespace viper::protocol {
 namespace {
@@ -99,15 +100,7 @@ absl::Status ValidateActorId(absl::string_view actor_id, absl::string_view field
     return absl::InvalidArgumentError(absl::StrCat(field, " must be 1..", kMaxActorIdLength,
                                                    " characters, got ", actor_id.size()));
   }
-  for (size_t k = 0; k < actor_id.size(); ++k) {
-    const unsigned char c = static_cast<unsigned char>(actor_id[k]);
-    if (c < 0x21 || c > 0x7e) {
-      return absl::InvalidArgumentError(absl::StrFormat(
-          "%s has character 0x%02x at position %d (allowed: printable ASCII without spaces)", field,
-          c, k));
-    }
-  }
-  return absl::OkStatus();
+  return CheckPrintableToken(actor_id, field);
 }
 
 absl::Status ValidateEpisode(const Episode& e) {

@@ -51,20 +51,5 @@ void AttachBearerToken(grpc::ClientContext* context, absl::string_view token) {
   context->AddMetadata(std::string(kAuthKey), absl::StrCat(kBearerPrefix, token));
 }
 
-size_t FindNonTokenByte(absl::string_view value) {
-  for (size_t k = 0; k < value.size(); ++k) {
-    const unsigned char c = static_cast<unsigned char>(value[k]);
-    if (c < 0x21 || c > 0x7e) return k;
-  }
-  return absl::string_view::npos;
-}
-
-absl::Status CheckPrintableToken(absl::string_view value, absl::string_view field) {
-  const size_t k = FindNonTokenByte(value);
-  if (k == absl::string_view::npos) return absl::OkStatus();
-  return absl::InvalidArgumentError(absl::StrFormat(
-      "%s has character 0x%02x at position %d (allowed: printable ASCII without spaces)", field,
-      static_cast<unsigned char>(value[k]), k));
-}
 
 }  // namespace viper
