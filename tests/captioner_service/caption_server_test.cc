@@ -239,7 +239,14 @@ TEST_F(CaptionServerTest, ExpiredRequestIsDeadlineExceededAndItsImagesAreDropped
   running.join();
   EXPECT_EQ(fake_->images_captioned(), 1);  // only the blocker, never the late two
   ExpectServes();
-  const std::string text = server_->metrics_registry().Expose();
+  // The handler counts the call after it has dropped the images and returned: on a busy machine
+  // that can come after the checks above, so wait for it (up to 2 s) as for the queue.
+  std::string text = server_->metrics_registry().Expose();
+  for (int i = 0; i < 200 && std::isnan(Sample(text, "viper_captioner_requests_total{code=\"DEADLINE_EXCEEDED\"}"));
+       ++i) {
+    absl::SleepFor(absl::Milliseconds(10));
+    text = server_->metrics_registry().Expose();
+  }
   EXPECT_EQ(Sample(text, "viper_captioner_dropped_images_total"), 2);
   EXPECT_EQ(Sample(text, "viper_captioner_requests_total{code=\"DEADLINE_EXCEEDED\"}"), 1);
 }
