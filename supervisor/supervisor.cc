@@ -49,7 +49,7 @@ Supervisor::Supervisor(std::vector<ChildSpec> children, std::string log_dir, std
   for (auto& spec : children) children_.push_back({std::move(spec)});
 }
 
-std::string Supervisor::LogOf(const Child& child) const { return absl::StrCat(log_dir_, "/", child.spec.name, ".log"); }
+std::string Supervisor::LogOf(const std::string& name) const { return absl::StrCat(log_dir_, "/", name, ".log"); }
 
 int Supervisor::Run(const std::atomic<bool>* stop) {
   StartAll();
@@ -69,8 +69,8 @@ int Supervisor::Run(const std::atomic<bool>* stop) {
 
 void Supervisor::StartAll() {
   for (auto& c : children_) {
-    c.pid = SpawnSelf(c.spec.argv, LogOf(c));
-    print_(absl::StrFormat("cluster: started %s (pid %d), log %s", c.spec.name, c.pid, LogOf(c)));
+    c.pid = SpawnSelf(c.spec.argv, LogOf(c.spec.name));
+    print_(absl::StrFormat("cluster: started %s (pid %d), log %s", c.spec.name, c.pid, LogOf(c.spec.name)));
   }
 }
 
@@ -90,7 +90,7 @@ bool Supervisor::ReapChildren(int* main_exit_code) {
         print_(absl::StrFormat("cluster: %s %s", c.spec.name, how));
       } else if (c.spec.restart_on_exit) {
         ++c.restarts;
-        c.pid = SpawnSelf(c.spec.argv, LogOf(c));
+        c.pid = SpawnSelf(c.spec.argv, LogOf(c.spec.name));
         print_(absl::StrFormat("cluster: %s %s; restarted (pid %d, restart %d)", c.spec.name, how, c.pid,
                                c.restarts));
       } else {
@@ -102,7 +102,7 @@ bool Supervisor::ReapChildren(int* main_exit_code) {
 }
 
 void Supervisor::PumpMainLog() {
-  if (!follow_.is_open()) follow_.open(absl::StrCat(log_dir_, "/", main_child_, ".log"));
+  if (!follow_.is_open()) follow_.open(LogOf(main_child_));
   if (!follow_.is_open()) return;
   std::string line;
   while (std::getline(follow_, line)) {

@@ -49,7 +49,7 @@ class Supervisor {
     int restarts = 0;
   };
 
-  std::string LogOf(const Child& child) const;
+  std::string LogOf(const std::string& name) const;  // <log_dir>/<name>.log
   void StartAll();
   // Reaps exited children, restarting the restartable ones. True once the main child exited.
   bool ReapChildren(int* main_exit_code);

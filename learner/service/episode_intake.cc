@@ -190,7 +190,6 @@ absl::StatusOr<bool> IsTornTail(int fd, const RawRecord& r, int64_t pos, int64_t
 
 }  // namespace
 
-uint32_t Crc32c(absl::string_view data, uint32_t crc) { return viper::Crc32c(data, crc); }
 
 absl::string_view AckStatusName(AckStatus status) {
   switch (status) {

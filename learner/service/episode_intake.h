@@ -186,7 +186,4 @@ class EpisodeIntake {
   IntakeCounters counters_ ABSL_GUARDED_BY(mu_);
 };
 
-// CRC-32C (Castagnoli) of `data`, continuing from `crc` (0 to start).
-uint32_t Crc32c(absl::string_view data, uint32_t crc = 0);
-
 }  // namespace viper::learner
