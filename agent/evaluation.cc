@@ -7,6 +7,8 @@
 #include "absl/strings/str_format.h"
 #include "common/status_macros.h"
 #include "env/service/env_batch.h"
+#include "env/service/env_source.h"
+#include <unistd.h>
 #include "env/household_env.h"
 #include "env/rollout.h"
 
@@ -87,10 +89,32 @@ std::string FormatTable(const std::vector<std::pair<std::string, SuccessTable>>&
   return out;
 }
 
+namespace {
+
+// The environments the options name (built-in in-process, or an EnvService) and how many games
+// of the split to play.
+struct EvaluationEnvs {
+  std::unique_ptr<env::BatchedEnv> envs;
+  int games = 0;
+};
+
+absl::StatusOr<EvaluationEnvs> OpenEvaluationEnvs(const EvaluationOptions& options) {
+  EvaluationEnvs out;
+  VIPER_ASSIGN_OR_RETURN(out.envs, env::OpenEnvs(options.env.source, std::max(1, options.num_envs),
+                                                 absl::StrCat("eval-", getpid())));
+  VIPER_ASSIGN_OR_RETURN(std::vector<env::GameInfo> listed,
+                         out.envs->ListGames(options.split, options.env.seed));
+  const int size = static_cast<int>(listed.size());
+  out.games = options.max_games > 0 ? std::min(options.max_games, size) : size;
+  return out;
+}
+
+}  // namespace
+
 absl::StatusOr<SuccessTable> Evaluate(const EvaluationOptions& options, Describer* describer, ActionChooser* chooser) {
-  VIPER_ASSIGN_OR_RETURN(auto set, env::GameSet::Create(options.split, options.env.seed));
-  const int games = options.max_games > 0 ? std::min(options.max_games, set.size()) : set.size();
-  env::LocalEnvBatch envs(std::max(1, options.num_envs));
+  VIPER_ASSIGN_OR_RETURN(EvaluationEnvs opened, OpenEvaluationEnvs(options));
+  const int games = opened.games;
+  env::BatchedEnv& envs = *opened.envs;
   RunnerOptions ro;
   ro.num_envs = std::max(1, std::min(options.num_envs, games));
   ro.env = options.env;
@@ -116,16 +140,43 @@ absl::StatusOr<SuccessTable> Evaluate(const EvaluationOptions& options, Describe
 }
 
 absl::StatusOr<SuccessTable> EvaluateExpert(const EvaluationOptions& options) {
-  VIPER_ASSIGN_OR_RETURN(auto set, env::GameSet::Create(options.split, options.env.seed));
-  const int games = options.max_games > 0 ? std::min(options.max_games, set.size()) : set.size();
+  VIPER_ASSIGN_OR_RETURN(EvaluationEnvs opened, OpenEvaluationEnvs(options));
   env::EnvOptions eo = options.env;
   eo.render = false;
-  env::HouseholdEnv household(eo);
+  const int slots = std::max(1, std::min(options.num_envs, opened.games));
   SuccessTable table;
-  for (int g = 0; g < games; ++g) {
-    VIPER_ASSIGN_OR_RETURN(auto game, set.Generate(g));
-    VIPER_ASSIGN_OR_RETURN(auto summary, env::RunExpertEpisode(household, game, nullptr, {}));
-    table.Add(env::TaskTypeName(game.task.type), summary.won, summary.steps);
+  // Slots play games next, next+1, ... ; each steps with its observation's expert_action.
+  int next = 0;
+  std::vector<env::EnvObservation> current(slots);
+  std::vector<bool> active(slots, false);
+  auto start = [&](int slot) -> absl::Status {
+    if (next >= opened.games) return absl::OkStatus();
+    VIPER_ASSIGN_OR_RETURN(std::vector<env::EnvObservation> obs,
+                           opened.envs->Reset({{slot, options.split, next++, eo}}));
+    current[slot] = std::move(obs[0]);
+    active[slot] = true;
+    return absl::OkStatus();
+  };
+  for (int s = 0; s < slots; ++s) VIPER_RETURN_IF_ERROR(start(s));
+  while (true) {
+    std::vector<env::EnvStepItem> items;
+    for (int s = 0; s < slots; ++s) {
+      if (!active[s]) continue;
+      if (current[s].done || current[s].expert_action.empty()) {
+        table.Add(current[s].task_type, current[s].won, current[s].steps);
+        if (options.progress && table.episodes() % 20 == 0) {
+          options.progress(absl::StrFormat("eval expert %s: %d/%d episodes",
+                                           env::SplitName(options.split), table.episodes(), opened.games));
+        }
+        active[s] = false;
+        VIPER_RETURN_IF_ERROR(start(s));
+        if (!active[s]) continue;
+      }
+      items.push_back({s, current[s].expert_action});
+    }
+    if (items.empty()) break;
+    VIPER_ASSIGN_OR_RETURN(std::vector<env::EnvObservation> obs, opened.envs->Step(items));
+    for (env::EnvObservation& o : obs) current[o.slot] = std::move(o);
   }
   return table;
 }

@@ -3,7 +3,9 @@
 #include <signal.h>
 
 #include <chrono>
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
 #include <fstream>
 #include <sstream>
 
@@ -11,6 +13,9 @@
 #include "absl/strings/strip.h"
 #include "cli/commands.h"
 #include "env/service/env_service.h"
+#include "env/service/env_source.h"
+#include <unistd.h>
+#include <vector>
 
 namespace viper::cli {
 namespace {
@@ -36,6 +41,36 @@ std::string HostPort(const std::string& host, int port) {
   return absl::StrCat(host, ":", port);
 }
 
+// The alfworld backend is a Python process (ALFWorld's engine is Python): this process becomes it.
+int ExecAlfworldService(const ArgParser& p, const std::string& address, int64_t port) {
+  if (p.GetString("data").empty()) {
+    return Fail(absl::InvalidArgumentError("--backend alfworld needs --data DIR (the ALFWorld data folder)"));
+  }
+  const std::string python = env::AlfworldPython();
+  if (access(python.c_str(), X_OK) != 0) {
+    return Fail(absl::FailedPreconditionError(absl::StrCat(
+        "the ALFWorld engine's python ", python,
+        " is missing: run scripts/install_deps.sh (or set VIPER_ALFWORLD_PYTHON)")));
+  }
+  std::vector<std::string> argv = {python, env::AlfworldServiceScript(), "--data", p.GetString("data"),
+                                   "--address", HostPort(address, static_cast<int>(port)),
+                                   "--max-sessions", absl::StrCat(p.GetInt("max-sessions"))};
+  if (!p.GetString("auth-token-file").empty()) {
+    argv.push_back("--auth-token-file");
+    argv.push_back(p.GetString("auth-token-file"));
+  }
+  if (!p.GetString("port-file").empty()) {
+    argv.push_back("--port-file");
+    argv.push_back(p.GetString("port-file"));
+  }
+  std::vector<char*> raw;
+  for (std::string& a : argv) raw.push_back(a.data());
+  raw.push_back(nullptr);
+  std::fflush(stdout);
+  execv(python.c_str(), raw.data());
+  return Fail(absl::InternalError(absl::StrCat("cannot run ", python, ": ", strerror(errno))));
+}
+
 }  // namespace
 
 int EnvServe(const Args& args) {
@@ -48,6 +83,10 @@ int EnvServe(const Args& args) {
               "file holding a shared token; clients must send 'authorization: Bearer <token>'");
   p.AddInt("max-sessions", env::EnvServiceOptions().max_sessions,
            "sessions held at once (each holds up to 256 envs)");
+  p.AddString("backend", "builtin",
+              "builtin (this process's engine) or alfworld (ALFWorld's own engine, a Python process)");
+  p.AddString("data", "", "alfworld: the ALFWorld data folder (holding json_2.1.1/<split>/)");
+  p.AddString("port-file", "", "write the bound port to this file once listening");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   const int64_t port = p.GetInt("port");
@@ -62,6 +101,12 @@ int EnvServe(const Args& args) {
   }
   const std::string& address = p.GetString("address");
   if (address.empty()) return Fail(absl::InvalidArgumentError("--address is empty"));
+  absl::StatusOr<env::EnvBackend> backend = env::ParseEnvBackend(p.GetString("backend"));
+  if (!backend.ok()) return Fail(backend.status());
+  if (*backend == env::EnvBackend::kAlfworld) return ExecAlfworldService(p, address, port);
+  if (!p.GetString("data").empty()) {
+    return Fail(absl::InvalidArgumentError("--data is read by --backend alfworld only"));
+  }
 
   env::EnvServiceOptions options;
   options.max_sessions = static_cast<int>(max_sessions);
@@ -88,6 +133,9 @@ int EnvServe(const Args& args) {
               HostPort(address, bound_port).c_str(), options.auth_token.empty() ? "none" : "token",
               options.max_sessions);
   std::fflush(stdout);
+  if (!p.GetString("port-file").empty()) {
+    std::ofstream(p.GetString("port-file")) << bound_port << "\n";
+  }
 
   int signal_number = 0;
   sigwait(&stop_signals, &signal_number);

@@ -21,6 +21,12 @@ struct EnvResetItem {
   EnvOptions options;
 };
 
+// One game of a split, as ListGames names it.
+struct GameInfo {
+  std::string name;
+  std::string task_type;  // TaskTypeName
+};
+
 struct EnvStepItem {
   int slot = 0;
   std::string command;
@@ -47,6 +53,7 @@ struct EnvObservation {
   std::string game_name;
   int steps = 0;
   bool command_admissible = false;  // after a step: whether the command was admissible
+  std::string expert_action;        // the env's expert's next command; empty once done
   std::optional<EnvFrame> frame;    // when the slot renders
 };
 
@@ -61,6 +68,9 @@ class BatchedEnv {
       const std::vector<EnvResetItem>& items) = 0;
   virtual absl::StatusOr<std::vector<EnvObservation>> Step(
       const std::vector<EnvStepItem>& items) = 0;
+  // The games of `split` in game_index order (`seed`: the built-in generator's; real game files
+  // ignore it).
+  virtual absl::StatusOr<std::vector<GameInfo>> ListGames(Split split, uint64_t seed) = 0;
 };
 
 }  // namespace viper::env

@@ -17,6 +17,29 @@ absl::StatusOr<DataVersion> ParseDataVersion(absl::string_view s) {
   return absl::InvalidArgumentError(absl::StrCat("unknown ALFWorld data version '", s, "' (expected 2.1.1 or 2.1.3)"));
 }
 
+absl::string_view EnvBackendName(EnvBackend b) {
+  return b == EnvBackend::kBuiltin ? "builtin" : "alfworld";
+}
+
+absl::StatusOr<EnvBackend> ParseEnvBackend(absl::string_view s) {
+  if (s == "builtin") return EnvBackend::kBuiltin;
+  if (s == "alfworld") return EnvBackend::kAlfworld;
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown env backend '", s, "' (expected builtin or alfworld)"));
+}
+
+absl::Status EnvSource::Validate() const {
+  if (backend == EnvBackend::kAlfworld && address.empty() && data.empty()) {
+    return absl::InvalidArgumentError(
+        "the alfworld backend needs data (the ALFWorld data folder) or address (a running "
+        "`viper env serve --backend alfworld`)");
+  }
+  if (backend == EnvBackend::kBuiltin && !data.empty()) {
+    return absl::InvalidArgumentError("data is read by the alfworld backend only (backend is builtin)");
+  }
+  return absl::OkStatus();
+}
+
 absl::Status EnvOptions::Validate() const {
   if (episode_cap < 1 || episode_cap > 1000) {
     return absl::InvalidArgumentError(absl::StrCat("episode_cap must be in 1..1000, got ", episode_cap));
@@ -61,18 +84,34 @@ absl::StatusOr<EnvOptions> ParseEnvOptions(absl::string_view yaml_text, absl::st
         options.seed = v.as<uint64_t>();
       } else if (key == "render") {
         options.render = v.as<bool>();
+      } else if (key == "backend") {
+        auto b = ParseEnvBackend(v.as<std::string>());
+        if (!b.ok()) return absl::InvalidArgumentError(absl::StrCat(source, ": env.backend: ", b.status().message()));
+        options.source.backend = *b;
+      } else if (key == "data") {
+        options.source.data = v.as<std::string>();
+      } else if (key == "address") {
+        options.source.address = v.as<std::string>();
+      } else if (key == "auth_token_file") {
+        options.source.auth_token_file = v.as<std::string>();
       } else {
         return absl::InvalidArgumentError(absl::StrCat(
-            source, ": unknown key env.", key, " (known: episode_cap, image_size, data_version, seed, render)"));
+            source, ": unknown key env.", key, " (known: episode_cap, image_size, data_version, seed, render, backend, data, address, auth_token_file)"));
       }
     } catch (const YAML::Exception&) {
       if (key == "render") return bad("true or false");
-      if (key == "data_version") return bad("a string");
+      if (key == "data_version" || key == "backend" || key == "data" || key == "address" ||
+          key == "auth_token_file") {
+        return bad("a string");
+      }
       return bad("an integer");
     }
   }
   if (absl::Status s = options.Validate(); !s.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(source, ": ", s.message()));
+  }
+  if (absl::Status s = options.source.Validate(); !s.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat(source, ": env: ", s.message()));
   }
   return options;
 }

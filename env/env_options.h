@@ -16,12 +16,29 @@ enum class DataVersion { k2_1_1, k2_1_3 };
 absl::string_view DataVersionName(DataVersion v);
 absl::StatusOr<DataVersion> ParseDataVersion(absl::string_view s);
 
+// Where the environments come from: this process's built-in engine, or an EnvService (a running
+// one at `address`, or for the alfworld backend with no address, one started over `data`).
+enum class EnvBackend { kBuiltin, kAlfworld };
+absl::string_view EnvBackendName(EnvBackend b);  // "builtin", "alfworld"
+absl::StatusOr<EnvBackend> ParseEnvBackend(absl::string_view s);
+
+struct EnvSource {
+  EnvBackend backend = EnvBackend::kBuiltin;
+  std::string address;          // host:port of an EnvService; empty: in-process / started here
+  std::string data;             // alfworld: the ALFWorld data folder ($ALFWORLD_DATA)
+  std::string auth_token_file;  // bearer token for the service (first line)
+
+  bool remote() const { return backend != EnvBackend::kBuiltin || !address.empty(); }
+  absl::Status Validate() const;
+};
+
 struct EnvOptions {
   int episode_cap = 30;          // steps before an episode ends unwon
   int image_size = 300;          // square RGB frames, like ALFWorld's THOR frames
   DataVersion data_version = DataVersion::k2_1_1;
   uint64_t seed = kDefaultGenerationSeed;  // game generation seed
   bool render = true;            // render a frame on reset/step
+  EnvSource source;              // keys backend, data, address, auth_token_file
 
   absl::Status Validate() const;
 };

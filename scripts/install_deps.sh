@@ -4,6 +4,7 @@
 #  2. A Python virtual environment from requirements.txt: PyTorch's own libtorch (the `torch`
 #     wheel, CUDA 13 + NCCL inside) for the C++ build, and the reference libraries (transformers,
 #     PEFT, Captum, tokenizers, sentencepiece, mistral-common) for the tests.
+#  3. ALFWorld's own text engine in a venv of its own (env/alfworld/requirements.txt).
 # The venv lives in a cache shared by every clone on the machine, keyed by the pins and the Python
 # version: ${VIPER_VENV_CACHE:-~/.cache/viper-rl}/venv-<key>. A fresh clone with unchanged pins
 # only links ./.venv to it. `--venv-only` skips the Debian packages.
@@ -74,7 +75,33 @@ install_venv() {
   ln -sfn "$venv" .venv
 }
 
+# ALFWorld's own engine (alfworld, textworld, fast-downward-textworld from PyPI) in a venv of its
+# own: its pins (numpy, spacy, ...) are not the reference venv's, and only the alfworld env backend
+# runs it. Keyed and shared like the main venv; linked as ./.venv-alfworld.
+install_alfworld_venv() {
+  local python="${PYTHON:-python3}" key venv
+  key=$( { cat env/alfworld/requirements.txt; "$python" -c 'import sys; print(sys.version)'; } | sha256sum | cut -c1-16)
+  venv="${VIPER_VENV_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/viper-rl}/venv-alfworld-$key"
+  mkdir -p "$(dirname "$venv")"
+  exec 8>"$venv.lock"
+  flock 8
+  if [ ! -f "$venv/.viper-complete" ]; then
+    echo "install_deps: creating $venv (ALFWorld's engine; jericho and fast-downward build from source, ~2 min)"
+    rm -rf "$venv"
+    "$python" -m venv "$venv"
+    "$venv/bin/python" -m pip install -q --upgrade pip
+    "$venv/bin/python" -m pip install -q -r env/alfworld/requirements.txt
+    ALFWORLD_DATA="$(mktemp -d)" "$venv/bin/python" -c 'import textworld, fast_downward, alfworld.agents.environment.alfred_tw_env, grpc, grpc_tools'
+    cp env/alfworld/requirements.txt "$venv/.viper-complete"
+  else
+    echo "install_deps: ALFWorld engine venv present: $venv"
+  fi
+  flock -u 8
+  ln -sfn "$venv" .venv-alfworld
+}
+
 if [ "${1:-}" != "--venv-only" ]; then
   install_debian_packages
 fi
 install_venv
+install_alfworld_venv

@@ -24,6 +24,10 @@ void AddEnvFlags(ArgParser& parser) {
   parser.AddInt("episode-cap", 0, "steps per episode before it ends (default 30)");
   parser.AddInt("image-size", 0, "frame width and height in pixels (default 300)");
   parser.AddString("data-version", "", "ALFWorld grammar: 2.1.1 (put O in/on R) or 2.1.3 (move O to R)");
+  parser.AddString("env-backend", "", "builtin (default) or alfworld (ALFWorld's own engine)");
+  parser.AddString("env-data", "", "alfworld backend: the ALFWorld data folder (holding json_2.1.1/)");
+  parser.AddString("env-address", "", "host:port of a running EnvService (viper env serve)");
+  parser.AddString("env-token-file", "", "bearer token file of that EnvService");
 }
 
 absl::StatusOr<env::EnvOptions> EnvOptionsFromFlags(const ArgParser& parser) {
@@ -48,6 +52,15 @@ absl::StatusOr<env::EnvOptions> EnvOptionsFromFlags(const ArgParser& parser) {
     if (!v.ok()) return v.status();
     options.data_version = *v;
   }
+  if (parser.IsSet("env-backend")) {
+    auto b = env::ParseEnvBackend(parser.GetString("env-backend"));
+    if (!b.ok()) return b.status();
+    options.source.backend = *b;
+  }
+  if (parser.IsSet("env-data")) options.source.data = parser.GetString("env-data");
+  if (parser.IsSet("env-address")) options.source.address = parser.GetString("env-address");
+  if (parser.IsSet("env-token-file")) options.source.auth_token_file = parser.GetString("env-token-file");
+  if (absl::Status s = options.source.Validate(); !s.ok()) return s;
   if (absl::Status s = options.Validate(); !s.ok()) return s;
   return options;
 }

@@ -118,6 +118,11 @@ std::vector<EnvObservation> LocalEnvBatch::Reset(const PreparedReset& prepared) 
       slot = std::make_unique<Slot>(item.options);
     }
     const std::string& welcome = slot->env.Reset(prepared.games_[i]);
+    absl::StatusOr<Expert> expert = Expert::Create(welcome, item.options.data_version);
+    // Every generated goal parses; a failure would be a generator bug, and only the expert
+    // action is lost then.
+    slot->expert.reset();
+    if (expert.ok()) slot->expert.emplace(*std::move(expert));
     out.push_back(Observe(item.slot, *slot, welcome, 0.0, false));
   }
   return out;
@@ -158,9 +163,27 @@ absl::StatusOr<std::vector<EnvObservation>> LocalEnvBatch::Step(
   out.reserve(items.size());
   for (size_t i = 0; i < items.size(); ++i) {
     const StepResult r = targets[i]->env.Step(items[i].command);
+    if (targets[i]->expert.has_value()) targets[i]->expert->Observe(items[i].command, *r.observation);
     out.push_back(Observe(items[i].slot, *targets[i], *r.observation, r.reward, r.admissible));
   }
   return out;
+}
+
+absl::StatusOr<std::vector<GameInfo>> ListBuiltinGames(Split split, uint64_t seed) {
+  absl::StatusOr<GameSet> set = GameSet::Create(split, seed);
+  if (!set.ok()) return set.status();
+  std::vector<GameInfo> games;
+  games.reserve(set->size());
+  for (int i = 0; i < set->size(); ++i) {
+    absl::StatusOr<Game> game = set->Generate(i);
+    if (!game.ok()) return game.status();
+    games.push_back({game->name, std::string(TaskTypeName(game->task.type))});
+  }
+  return games;
+}
+
+absl::StatusOr<std::vector<GameInfo>> LocalEnvBatch::ListGames(Split split, uint64_t seed) {
+  return ListBuiltinGames(split, seed);
 }
 
 EnvObservation LocalEnvBatch::Observe(int slot, Slot& s, const std::string& text, double reward,
@@ -177,6 +200,7 @@ EnvObservation LocalEnvBatch::Observe(int slot, Slot& s, const std::string& text
   obs.game_name = s.env.game().name;
   obs.steps = s.env.steps();
   obs.command_admissible = command_admissible;
+  if (!s.env.done() && s.expert.has_value()) obs.expert_action = s.expert->NextAction();
   if (s.env.options().render) obs.frame = ToEnvFrame(s.renderer.Render(s.env));
   return obs;
 }

@@ -4,11 +4,13 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <vector>
 
 #include "absl/container/flat_hash_map.h"
 #include "absl/status/statusor.h"
 #include "env/env_observation.h"
+#include "env/expert.h"
 #include "env/game.h"
 #include "env/household_env.h"
 #include "env/renderer.h"
@@ -55,12 +57,14 @@ class LocalEnvBatch final : public BatchedEnv {
   // Each command is at most kMaxCommandBytes without control characters (INVALID_ARGUMENT);
   // a slot never reset is FAILED_PRECONDITION. Nothing is stepped unless every item is valid.
   absl::StatusOr<std::vector<EnvObservation>> Step(const std::vector<EnvStepItem>& items) override;
+  absl::StatusOr<std::vector<GameInfo>> ListGames(Split split, uint64_t seed) override;
 
  private:
   struct Slot {
     explicit Slot(const EnvOptions& options) : env(options), renderer(options.image_size) {}
     HouseholdEnv env;
     Renderer renderer;
+    std::optional<Expert> expert;  // follows the episode's text; its NextAction is expert_action
   };
   EnvObservation Observe(int slot, Slot& s, const std::string& text, double reward,
                          bool command_admissible);
@@ -73,6 +77,9 @@ class LocalEnvBatch final : public BatchedEnv {
 // Checks that a command is at most kMaxCommandBytes and has no control characters; `field`
 // names it in the message.
 absl::Status ValidateCommand(absl::string_view command, absl::string_view field);
+
+// The generated games of a split in index order, named as Reset names them.
+absl::StatusOr<std::vector<GameInfo>> ListBuiltinGames(Split split, uint64_t seed);
 
 // Copies a rendered frame into its transport form.
 EnvFrame ToEnvFrame(const Frame& frame);

@@ -64,6 +64,7 @@ void ToProto(EnvObservation&& obs, v1::Observation* out) {
   out->set_game_name(std::move(obs.game_name));
   out->set_steps(obs.steps);
   out->set_command_admissible(obs.command_admissible);
+  out->set_expert_action(std::move(obs.expert_action));
   if (!obs.frame.has_value()) return;
   EnvFrame& frame = *obs.frame;
   v1::Frame* f = out->mutable_frame();
@@ -157,6 +158,47 @@ grpc::Status EnvServiceImpl::Step(grpc::ServerContext* context, const v1::StepRe
     response->Clear();
     return grpc::Status(grpc::StatusCode::INTERNAL, absl::StrCat("Step failed: ", e.what()));
   }
+}
+
+grpc::Status EnvServiceImpl::Health(grpc::ServerContext* context, const v1::HealthRequest*,
+                                    v1::HealthResponse* response) {
+  if (absl::Status s = CheckBearerToken(*context, options_.auth_token); !s.ok()) {
+    return ToGrpcStatus(s);
+  }
+  response->set_serving(true);
+  response->set_backend("builtin");
+  response->set_protocol_version(kEnvProtocolVersion);
+  response->set_sessions(session_count());
+  for (int s = 0; s < kNumSplits; ++s) {
+    response->add_splits(std::string(SplitName(static_cast<Split>(s))));
+  }
+  return grpc::Status::OK;
+}
+
+grpc::Status EnvServiceImpl::ListGames(grpc::ServerContext* context,
+                                       const v1::ListGamesRequest* request,
+                                       v1::ListGamesResponse* response) {
+  if (absl::Status s = CheckBearerToken(*context, options_.auth_token); !s.ok()) {
+    return ToGrpcStatus(s);
+  }
+  if (request->protocol_version() != kEnvProtocolVersion) {
+    return ToGrpcStatus(absl::InvalidArgumentError(
+        absl::StrCat("protocol_version ", request->protocol_version(),
+                     " is not supported (this server speaks ", kEnvProtocolVersion, ")")));
+  }
+  absl::StatusOr<Split> split = ParseSplit(request->split());
+  if (!split.ok()) {
+    return ToGrpcStatus(
+        absl::InvalidArgumentError(absl::StrCat("split: ", split.status().message())));
+  }
+  absl::StatusOr<std::vector<GameInfo>> games = ListBuiltinGames(*split, request->seed());
+  if (!games.ok()) return ToGrpcStatus(games.status());
+  for (GameInfo& g : *games) {
+    v1::GameInfo* out = response->add_games();
+    out->set_name(std::move(g.name));
+    out->set_task_type(std::move(g.task_type));
+  }
+  return grpc::Status::OK;
 }
 
 absl::Status EnvServiceImpl::CheckCommon(const grpc::ServerContext& context,

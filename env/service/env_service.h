@@ -45,6 +45,10 @@ class EnvServiceImpl final : public viper::env::v1::EnvService::Service {
                      v1::ResetResponse* response) override;
   grpc::Status Step(grpc::ServerContext* context, const v1::StepRequest* request,
                     v1::StepResponse* response) override;
+  grpc::Status Health(grpc::ServerContext* context, const v1::HealthRequest* request,
+                      v1::HealthResponse* response) override;
+  grpc::Status ListGames(grpc::ServerContext* context, const v1::ListGamesRequest* request,
+                         v1::ListGamesResponse* response) override;
 
   const EnvServiceOptions& options() const { return options_; }
   int session_count() const;

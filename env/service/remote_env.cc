@@ -73,6 +73,7 @@ absl::StatusOr<std::vector<EnvObservation>> FromProto(
     obs.game_name = std::move(*p.mutable_game_name());
     obs.steps = p.steps();
     obs.command_admissible = p.command_admissible();
+    obs.expert_action = std::move(*p.mutable_expert_action());
     if (!p.has_frame()) continue;
     v1::Frame& pf = *p.mutable_frame();
     if (pf.width() < 0 || pf.height() < 0 ||
@@ -180,6 +181,36 @@ absl::StatusOr<std::vector<EnvObservation>> RemoteEnvClient::Step(
     return s;
   }
   return FromProto(response.mutable_observations(), items);
+}
+
+absl::StatusOr<std::vector<GameInfo>> RemoteEnvClient::ListGames(Split split, uint64_t seed) {
+  v1::ListGamesRequest request;
+  request.set_protocol_version(kEnvProtocolVersion);
+  request.set_split(std::string(SplitName(split)));
+  request.set_seed(seed);
+  grpc::ClientContext context;
+  PrepareContext(&context);
+  v1::ListGamesResponse response;
+  if (absl::Status s = FromGrpcStatus(stub_->ListGames(&context, request, &response)); !s.ok()) {
+    return s;
+  }
+  std::vector<GameInfo> games;
+  games.reserve(response.games_size());
+  for (v1::GameInfo& g : *response.mutable_games()) {
+    games.push_back({std::move(*g.mutable_name()), std::move(*g.mutable_task_type())});
+  }
+  return games;
+}
+
+absl::StatusOr<v1::HealthResponse> RemoteEnvClient::Health() {
+  grpc::ClientContext context;
+  PrepareContext(&context);
+  v1::HealthResponse response;
+  if (absl::Status s = FromGrpcStatus(stub_->Health(&context, v1::HealthRequest(), &response));
+      !s.ok()) {
+    return s;
+  }
+  return response;
 }
 
 }  // namespace viper::env

@@ -40,6 +40,8 @@ class RemoteEnvClient final : public BatchedEnv {
   absl::StatusOr<std::vector<EnvObservation>> Reset(
       const std::vector<EnvResetItem>& items) override;
   absl::StatusOr<std::vector<EnvObservation>> Step(const std::vector<EnvStepItem>& items) override;
+  absl::StatusOr<std::vector<GameInfo>> ListGames(Split split, uint64_t seed) override;
+  absl::StatusOr<v1::HealthResponse> Health();
 
  private:
   void PrepareContext(grpc::ClientContext* context) const;

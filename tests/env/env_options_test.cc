@@ -19,6 +19,20 @@ TEST(EnvOptionsTest, ParsesEnvSection) {
   EXPECT_EQ(d->episode_cap, 30);
 }
 
+TEST(EnvOptionsTest, ParsesWhereEnvironmentsComeFrom) {
+  auto o = ParseEnvOptions("env:\n  backend: alfworld\n  data: /data/alfworld\n  auth_token_file: t\n", "a.yaml");
+  ASSERT_TRUE(o.ok()) << o.status();
+  EXPECT_EQ(o->source.backend, EnvBackend::kAlfworld);
+  EXPECT_EQ(o->source.data, "/data/alfworld");
+  EXPECT_EQ(o->source.auth_token_file, "t");
+  EXPECT_TRUE(o->source.remote());
+  auto builtin = ParseEnvOptions("env:\n  address: 'envs:50051'\n", "b.yaml");
+  ASSERT_TRUE(builtin.ok()) << builtin.status();
+  EXPECT_EQ(builtin->source.backend, EnvBackend::kBuiltin);
+  EXPECT_TRUE(builtin->source.remote());
+  EXPECT_FALSE(ParseEnvOptions("env:\n  seed: 3\n", "c.yaml")->source.remote());
+}
+
 TEST(EnvOptionsTest, BadConfigNamesFileAndKey) {
   struct Case { const char* yaml; const char* needle; };
   for (const Case& c : {Case{"env:\n  episode_cap: many\n", "env.episode_cap"},
@@ -29,7 +43,10 @@ TEST(EnvOptionsTest, BadConfigNamesFileAndKey) {
                         Case{"env:\n  colour: red\n", "unknown key env.colour"},
                         Case{"env: [1, 2\n", "invalid YAML"},
                         Case{"env: 3\n", "'env' must be a mapping"},
-                        Case{"env:\n  render: maybe\n", "env.render"}}) {
+                        Case{"env:\n  render: maybe\n", "env.render"},
+                        Case{"env:\n  backend: thor\n", "unknown env backend 'thor'"},
+                        Case{"env:\n  backend: alfworld\n", "needs data"},
+                        Case{"env:\n  data: /games\n", "alfworld backend only"}}) {
     auto o = ParseEnvOptions(c.yaml, "cfg.yaml");
     ASSERT_FALSE(o.ok()) << c.yaml;
     EXPECT_EQ(o.status().code(), absl::StatusCode::kInvalidArgument);

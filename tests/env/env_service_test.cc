@@ -9,6 +9,7 @@
 #include <thread>
 #include <vector>
 
+#include "absl/algorithm/container.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "common/grpc/grpc_auth.h"
@@ -19,6 +20,7 @@
 #include "env/household_env.h"
 #include "env/service/remote_env.h"
 #include "env/renderer.h"
+#include "env/rollout.h"
 #include "gmock/gmock.h"
 #include "grpcpp/client_context.h"
 #include "grpcpp/server.h"
@@ -691,6 +693,73 @@ TEST(EnvServiceOptionsTest, RejectsBadLimits) {
   EnvServiceImpl service(o);
   int port = 0;
   EXPECT_FALSE(StartEnvServer("127.0.0.1:0", o, &service, &port).ok());
+}
+
+// The expert_action every observation carries is the rule-based expert's next command: playing
+// it wins exactly the games RunExpertEpisode wins, in the same number of steps, locally and
+// through the service.
+TEST_F(EnvServiceTest, ExpertActionPlaysTheExpertsEpisodes) {
+  StartServer();
+  std::unique_ptr<RemoteEnvClient> remote = Client("expert-action");
+  LocalEnvBatch local(8);
+  absl::StatusOr<GameSet> set = GameSet::Create(Split::kValidSeen, kDefaultGenerationSeed);
+  ASSERT_TRUE(set.ok());
+  EnvOptions options;
+  options.render = false;
+  HouseholdEnv household(options);
+  for (BatchedEnv* env : {static_cast<BatchedEnv*>(&local), static_cast<BatchedEnv*>(remote.get())}) {
+    int wins = 0;
+    for (int g = 0; g < 12; ++g) {
+      absl::StatusOr<Game> game = set->Generate(g);
+      ASSERT_TRUE(game.ok());
+      absl::StatusOr<EpisodeSummary> want = RunExpertEpisode(household, *game, nullptr, {});
+      ASSERT_TRUE(want.ok());
+      absl::StatusOr<std::vector<EnvObservation>> obs = env->Reset({{5, Split::kValidSeen, g, options}});
+      ASSERT_TRUE(obs.ok()) << obs.status();
+      EnvObservation o = (*obs)[0];
+      while (!o.done) {
+        ASSERT_FALSE(o.expert_action.empty()) << "game " << g << " step " << o.steps;
+        ASSERT_TRUE(absl::c_linear_search(o.admissible_commands, o.expert_action)) << o.expert_action;
+        obs = env->Step({{5, o.expert_action}});
+        ASSERT_TRUE(obs.ok()) << obs.status();
+        o = (*obs)[0];
+      }
+      EXPECT_TRUE(o.expert_action.empty());
+      EXPECT_EQ(o.won, want->won) << "game " << g;
+      EXPECT_EQ(o.steps, want->steps) << "game " << g;
+      wins += o.won;
+    }
+    EXPECT_GT(wins, 6);
+  }
+}
+
+TEST_F(EnvServiceTest, HealthAndListGamesDescribeTheBuiltinBackend) {
+  EnvServiceOptions options;
+  options.auth_token = "health-token";
+  StartServer(options);
+  absl::StatusOr<v1::HealthResponse> unauthenticated = Client("h")->Health();
+  EXPECT_EQ(unauthenticated.status().code(), absl::StatusCode::kUnauthenticated);
+  std::unique_ptr<RemoteEnvClient> client = Client("h", "health-token");
+  absl::StatusOr<v1::HealthResponse> health = client->Health();
+  ASSERT_TRUE(health.ok()) << health.status();
+  EXPECT_TRUE(health->serving());
+  EXPECT_EQ(health->backend(), "builtin");
+  EXPECT_EQ(health->splits_size(), kNumSplits);
+  absl::StatusOr<std::vector<GameInfo>> games = client->ListGames(Split::kValidUnseen, 7);
+  ASSERT_TRUE(games.ok()) << games.status();
+  absl::StatusOr<GameSet> set = GameSet::Create(Split::kValidUnseen, 7);
+  ASSERT_TRUE(set.ok());
+  ASSERT_EQ(static_cast<int>(games->size()), set->size());
+  for (int i : {0, set->size() / 2, set->size() - 1}) {
+    absl::StatusOr<Game> game = set->Generate(i);
+    ASSERT_TRUE(game.ok());
+    EXPECT_EQ((*games)[i].name, game->name);
+    EXPECT_EQ((*games)[i].task_type, TaskTypeName(game->task.type));
+  }
+  LocalEnvBatch local(1);
+  absl::StatusOr<std::vector<GameInfo>> local_games = local.ListGames(Split::kValidUnseen, 7);
+  ASSERT_TRUE(local_games.ok());
+  EXPECT_EQ(local_games->size(), games->size());
 }
 
 }  // namespace

@@ -1,0 +1,117 @@
+"""`viper env serve --backend alfworld` runs this: EnvService over ALFWorld's own engine.
+
+    alfworld_service.py --data DIR [--address HOST:PORT] [--auth-token-file F] [--port-file F]
+
+Runs in the engine's venv (.venv-alfworld, made by scripts/install_deps.sh). Exits 2 with a
+message naming the problem for a bad flag, a missing data folder or an unreadable proto.
+"""
+
+import argparse
+import concurrent.futures
+import os
+import signal
+import sys
+import tempfile
+import threading
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+DEFAULT_PROTO = os.path.join(HERE, "..", "..", "proto", "env.proto")
+
+
+def fail(message):
+    print(f"alfworld_service: {message}", file=sys.stderr, flush=True)
+    sys.exit(2)
+
+
+def load_stubs(proto_path):
+    """Generates env_pb2 / env_pb2_grpc from the project's proto into a scratch folder."""
+    from grpc_tools import protoc
+    import importlib
+    proto_path = os.path.abspath(proto_path)
+    if not os.path.isfile(proto_path):
+        fail(f"proto file {proto_path} does not exist")
+    out = tempfile.mkdtemp(prefix="viper-env-stubs-")
+    include = os.path.join(os.path.dirname(protoc.__file__), "_proto")
+    rc = protoc.main(["protoc", f"-I{os.path.dirname(proto_path)}", f"-I{include}",
+                      f"--python_out={out}", f"--grpc_python_out={out}", proto_path])
+    if rc != 0:
+        fail(f"protoc failed on {proto_path} (exit {rc})")
+    sys.path.insert(0, out)
+    name = os.path.splitext(os.path.basename(proto_path))[0]
+    return importlib.import_module(f"{name}_pb2"), importlib.import_module(f"{name}_pb2_grpc")
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="viper env serve --backend alfworld",
+                                description="EnvService over ALFWorld's own text engine")
+    p.add_argument("--data", required=True, help="ALFWorld data folder ($ALFWORLD_DATA, holding json_2.1.1/)")
+    p.add_argument("--address", default="127.0.0.1:0", help="host:port to listen on (port 0 picks one)")
+    p.add_argument("--auth-token-file", default="", help="file whose first line is the bearer token")
+    p.add_argument("--port-file", default="", help="write the bound port here once serving")
+    p.add_argument("--max-sessions", type=int, default=64)
+    p.add_argument("--max-slots", type=int, default=256)
+    p.add_argument("--max-batch-items", type=int, default=64)
+    p.add_argument("--threads", type=int, default=8, help="gRPC worker threads (engine calls take one lock)")
+    p.add_argument("--proto", default=DEFAULT_PROTO, help=argparse.SUPPRESS)
+    return p.parse_args(argv)
+
+
+def read_token(path):
+    if not path:
+        return ""
+    try:
+        with open(path, "r", encoding="utf-8") as f:
+            token = f.readline().strip()
+    except OSError as e:
+        fail(f"cannot read --auth-token-file {path}: {e.strerror}")
+    if not token:
+        fail(f"--auth-token-file {path} is empty")
+    return token
+
+
+def main(argv):
+    args = parse_args(argv)
+    for flag in ("max_sessions", "max_slots", "max_batch_items", "threads"):
+        if getattr(args, flag) < 1:
+            fail(f"--{flag.replace('_', '-')} must be >= 1")
+    import grpc
+    from games import GameListError, resolve_data_root, available_splits
+    try:
+        root = resolve_data_root(args.data)
+    except GameListError as e:
+        fail(str(e))
+    token = read_token(args.auth_token_file)
+    pb, pb_grpc = load_stubs(args.proto)
+    import service
+    options = service.ServiceOptions(max_sessions=args.max_sessions, max_slots_per_session=args.max_slots,
+                                     max_batch_items=args.max_batch_items, auth_token=token)
+    servicer = service.AlfworldEnvService(pb, root, options)
+    server = grpc.server(concurrent.futures.ThreadPoolExecutor(max_workers=args.threads))
+    pb_grpc.add_EnvServiceServicer_to_server(servicer, server)
+    try:
+        port = server.add_insecure_port(args.address)
+    except RuntimeError as e:
+        fail(f"cannot listen on {args.address}: {e}")
+    if port == 0:
+        fail(f"cannot listen on {args.address}")
+    server.start()
+    host = args.address.rsplit(":", 1)[0]
+    print(f"viper env serve: alfworld backend listening on {host}:{port} (data {root}, splits "
+          f"{', '.join(available_splits(root)) or 'none'}; auth: {'bearer token' if token else 'none'}; "
+          "plaintext)", flush=True)
+    if args.port_file:
+        tmp = args.port_file + ".tmp"
+        with open(tmp, "w") as f:
+            f.write(f"{port}\n")
+        os.replace(tmp, args.port_file)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, _f: stop.set())
+    stop.wait()
+    print("viper env serve: shutting down", flush=True)
+    server.stop(grace=5).wait()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
