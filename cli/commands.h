@@ -12,6 +12,7 @@ namespace viper::cli {
 int EnvStats(const Args& args);
 int EnvPlay(const Args& args);
 int EnvServe(const Args& args);
+int EnvDiff(const Args& args);
 int EnvContactSheet(const Args& args);
 int Expert(const Args& args);
 int CaptionerTrain(const Args& args);

@@ -19,4 +19,5 @@ target_link_libraries(viper_env PUBLIC viper_common opencv_core opencv_imgproc o
   nlohmann_json::nlohmann_json yaml-cpp)
 target_include_directories(viper_env PUBLIC ${OpenCV_INCLUDE_DIRS})
 
+add_subdirectory(alfred)
 add_subdirectory(service)
