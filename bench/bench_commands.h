@@ -17,6 +17,7 @@ using cli::EnvOptionsFromFlags;
 using cli::Fail;
 using cli::ParseOrExit;
 
+int BenchAlfred(const Args& args);     // built-in vs real ALFWorld engine on real games
 int BenchEnv(const Args& args);        // environment steps/s, batched and threaded
 int BenchScorer(const Args& args);     // the action scorer (naive, shared-prefix, trie) and PPO's update
 int BenchFlorence(const Args& args);   // Florence-2-shaped captioning at several batch sizes

@@ -26,6 +26,7 @@ const std::vector<Subcommand>& Subcommands() {
       {{"env", "contact-sheet"}, "write a contact sheet of rendered frames", EnvContactSheet},
       {{"expert"}, "play the rule-based expert; optionally write demonstrations", Expert},
       {{"bench", "env"}, "environment steps/s and frames/s", bench::BenchEnv},
+      {{"bench", "alfred"}, "built-in engine vs ALFWorld's own engine on real games: steps/s and ratio", bench::BenchAlfred},
       {{"bench", "scorer"}, "shared-prefix vs naive action scoring: time per step, ratio, tokens/s, RSS", bench::BenchScorer},
       {{"bench", "florence"}, "captions/s of a random Florence-2 of a published shape by batch size", bench::BenchFlorence},
       {{"captioner", "train"}, "train the embedded tiny Florence-2 captioner on household frames", CaptionerTrain},

@@ -39,6 +39,30 @@ std::string DisplayList(const std::vector<std::string>& items) {
 AlfredGame::AlfredGame(Problem problem) : problem_(std::move(problem)) {
   LoadStatics();
   goal_binding_.assign(problem_.goal_variables, -1);
+  PlanQuantifiers(problem_.goal);
+  NoteGoalPredicates(problem_.goal);
+  ApplyInit();
+  initial_state_ = state_;
+  PrepareGotos();
+}
+
+void AlfredGame::NoteGoalPredicates(const Formula& f) {
+  if (f.op == Formula::Op::kAtom) goal_predicates_ |= uint64_t{1} << static_cast<int>(f.pred);
+  for (const Formula& c : f.children) NoteGoalPredicates(c);
+}
+
+void AlfredGame::PrepareGotos() {
+  for (int r = 0; r < NumReceptacles(); ++r) {
+    for (int loc = 0; loc < NumLocations(); ++loc) {
+      if (absl::c_linear_search(receptacles_at_[loc], r)) {
+        gotos_.emplace_back(absl::StrCat("go to ", Name(Kind::kReceptacle, r)),
+                            GroundAction{ActionKind::kGoto, -1, static_cast<int16_t>(r),
+                                         static_cast<int16_t>(loc)});
+      }
+    }
+  }
+  std::stable_sort(gotos_.begin(), gotos_.end(),
+                   [](const auto& a, const auto& b) { return a.first < b.first; });
 }
 
 void AlfredGame::LoadStatics() {
@@ -119,6 +143,7 @@ void AlfredGame::ApplyInit() {
   state_ = AlfredState();
   state_.opened.assign(receptacles, 0);
   state_.in_receptacle.assign(static_cast<size_t>(objects) * receptacles, 0);
+  state_.not_in_receptacle.assign(static_cast<size_t>(objects) * receptacles, 0);
   state_.object_at_location.assign(static_cast<size_t>(objects) * locations, 0);
   for (auto* v : {&state_.held, &state_.clean, &state_.hot, &state_.cool, &state_.sliced,
                   &state_.toggled, &state_.on}) {
@@ -217,8 +242,19 @@ std::string AlfredGame::LookText() const {
     return "You are in the middle of a room. Looking quickly around you, you see nothing.";
   std::vector<std::string> names;
   for (int r : here) names.push_back(Name(Kind::kReceptacle, r));
-  // list_objects_on_the_floor needs `not_inreceptacle` facts, which no state holds.
-  return absl::StrCat("You are facing the ", DisplayList(names), ". Next to it, you see nothing.");
+  // list_objects_on_the_floor: one entry per (o, r) with o at this location, r here and
+  // not_inreceptacle(o, r) in the state (o was taken out of r and not put back), o-major.
+  std::vector<std::string> floor;
+  for (int o = 0; o < NumObjects(); ++o) {
+    if (!AtLocation(o, state_.agent_location)) continue;
+    for (int r : here) {
+      if (state_.not_in_receptacle[o * NumReceptacles() + r]) {
+        floor.push_back(absl::StrCat("a ", Name(Kind::kObject, o)));
+      }
+    }
+  }
+  return absl::StrCat("You are facing the ", DisplayList(names), ". Next to it, you see ",
+                      DisplayList(floor), ".");
 }
 
 std::string AlfredGame::InventoryText() const {
@@ -262,10 +298,14 @@ std::string AlfredGame::ObjectText(int o) const {
 // ---- episode ------------------------------------------------------------------------------------
 
 const std::string& AlfredGame::Reset() {
-  ApplyInit();
+  state_ = initial_state_;
   admissible_valid_ = false;
   last_admissible_ = false;
   won_ = CheckGoal();
+  if (!intro_.empty()) {
+    observation_ = intro_;
+    return observation_;
+  }
   std::string look;
   if (state_.agent_location >= 0 && !receptacles_at_[state_.agent_location].empty()) {
     look = LookText();
@@ -282,8 +322,8 @@ const std::string& AlfredGame::Reset() {
     look = absl::StrCat("You are in the middle of a room. Looking quickly around you, you see ",
                         DisplayList(all), ".");
   }
-  observation_ =
-      absl::StrCat("-= Welcome to TextWorld, ALFRED! =-\n\n", look, "\n\n", problem_.task);
+  intro_ = absl::StrCat("-= Welcome to TextWorld, ALFRED! =-\n\n", look, "\n\n", problem_.task);
+  observation_ = intro_;
   return observation_;
 }
 
@@ -300,15 +340,6 @@ void AlfredGame::BuildAdmissible() {
   auto oname = [&](int o) -> const std::string& { return Name(Kind::kObject, o); };
   if (l >= 0) AddAction({ActionKind::kLook}, "look");
   AddAction({ActionKind::kInventory}, "inventory");
-  for (int r = 0; r < NumReceptacles(); ++r) {
-    for (int loc = 0; loc < NumLocations(); ++loc) {
-      // fast-downward never grounds GotoLocation with lStart == lEnd.
-      if (l >= 0 && loc != l && absl::c_linear_search(receptacles_at_[loc], r)) {
-        AddAction({ActionKind::kGoto, -1, static_cast<int16_t>(r), static_cast<int16_t>(loc)},
-                  absl::StrCat("go to ", rname(r)));
-      }
-    }
-  }
   for (int r : here) {
     const int16_t r16 = static_cast<int16_t>(r);
     AddAction({ActionKind::kExamineReceptacle, -1, r16}, absl::StrCat("examine ", rname(r)));
@@ -368,13 +399,31 @@ void AlfredGame::BuildAdmissible() {
   // TextWorld: sorted(set(commands)); of actions with one command the first found is executed.
   std::stable_sort(scratch_.begin(), scratch_.end(),
                    [](const auto& a, const auto& b) { return a.first < b.first; });
-  admissible_.clear();
-  admissible_actions_.clear();
-  for (auto& [command, action] : scratch_) {
-    if (!admissible_.empty() && admissible_.back() == command) continue;
-    admissible_.push_back(std::move(command));
-    admissible_actions_.push_back(action);
+  // Merged with the prepared gotos; fast-downward never grounds GotoLocation with lStart == lEnd.
+  size_t count = 0;
+  auto emit = [&](const std::string& command, const GroundAction& action) {
+    if (count > 0 && admissible_[count - 1] == command) return;
+    if (count == admissible_.size()) {
+      admissible_.push_back(command);
+      admissible_actions_.push_back(action);
+    } else {
+      admissible_[count].assign(command);  // reuses the string's buffer
+      admissible_actions_[count] = action;
+    }
+    ++count;
+  };
+  size_t d = 0;
+  for (const auto& [command, action] : gotos_) {
+    if (l < 0 || action.location == l) continue;
+    while (d < scratch_.size() && scratch_[d].first < command) {
+      emit(scratch_[d].first, scratch_[d].second);
+      ++d;
+    }
+    emit(command, action);
   }
+  for (; d < scratch_.size(); ++d) emit(scratch_[d].first, scratch_[d].second);
+  admissible_.resize(count);
+  admissible_actions_.resize(count);
   admissible_valid_ = true;
 }
 
@@ -408,12 +457,14 @@ std::string AlfredGame::Execute(const GroundAction& a) {
       return absl::StrCat("You close the ", rn, ".");
     case ActionKind::kPickup:
       state_.in_receptacle[o * NumReceptacles() + r] = 0;
+      state_.not_in_receptacle[o * NumReceptacles() + r] = 1;
       state_.held[o] = 1;
       state_.holds_any = true;
       state_.object_at_location[o * NumLocations() + l] = 0;
       return absl::StrCat("You pick up the ", on, " from the ", rn, ".");
     case ActionKind::kPut:
       state_.in_receptacle[o * NumReceptacles() + r] = 1;
+      state_.not_in_receptacle[o * NumReceptacles() + r] = 0;
       state_.object_at_location[o * NumLocations() + l] = 1;
       state_.held[o] = 0;
       state_.holds_any = false;
@@ -453,15 +504,41 @@ const std::string& AlfredGame::Step(absl::string_view command) {
   const GroundAction action = admissible_actions_[it - admissible_.begin()];
   observation_ = Execute(action);
   admissible_valid_ = false;
+  auto bit = [](Pred p) { return uint64_t{1} << static_cast<int>(p); };
+  uint64_t changed = 0;
   switch (action.kind) {
     case ActionKind::kLook:
     case ActionKind::kInventory:
     case ActionKind::kExamineReceptacle:
     case ActionKind::kExamineObject:
-      break;  // no state change
-    default:
-      won_ = CheckGoal();
+      break;
+    case ActionKind::kGoto:
+      changed = bit(Pred::kAtLocation);
+      break;
+    case ActionKind::kOpen:
+    case ActionKind::kClose:
+      changed = bit(Pred::kOpened);
+      break;
+    case ActionKind::kPickup:
+    case ActionKind::kPut:
+      changed = bit(Pred::kInReceptacle) | bit(Pred::kHolds) | bit(Pred::kHoldsAny) |
+                bit(Pred::kObjectAtLocation);
+      break;
+    case ActionKind::kClean:
+      changed = bit(Pred::kIsClean);
+      break;
+    case ActionKind::kHeat:
+    case ActionKind::kCool:
+      changed = bit(Pred::kIsHot) | bit(Pred::kIsCool);
+      break;
+    case ActionKind::kToggle:
+      changed = bit(Pred::kIsOn) | bit(Pred::kIsToggled);
+      break;
+    case ActionKind::kSlice:
+      changed = bit(Pred::kIsSliced);
+      break;
   }
+  if (changed & goal_predicates_) won_ = CheckGoal();
   return observation_;
 }
 

@@ -42,8 +42,11 @@ struct GroundAction {
 // The dynamic part of a game's state.
 struct AlfredState {
   int agent_location = -1;
-  std::vector<uint8_t> opened;              // [receptacle]
-  std::vector<uint8_t> in_receptacle;       // [object * receptacles + receptacle]
+  std::vector<uint8_t> opened;         // [receptacle]
+  std::vector<uint8_t> in_receptacle;  // [object * receptacles + receptacle]
+  // TextWorld's state gains `not_inreceptacle(o, r)` when an action deletes inreceptacle(o, r)
+  // (and loses it when one adds it back); the look text reads it.
+  std::vector<uint8_t> not_in_receptacle;   // [object * receptacles + receptacle]
   std::vector<uint8_t> object_at_location;  // [object * locations + location]
   std::vector<uint8_t> held;                // [object]
   bool holds_any = false;
@@ -89,6 +92,8 @@ class AlfredGame {
 
   void LoadStatics();
   void ApplyInit();
+  void PrepareGotos();
+  void NoteGoalPredicates(const Formula& f);
   void BuildAdmissible();
   void AddAction(const GroundAction& a, std::string command);
   std::string Execute(const GroundAction& a);
@@ -114,6 +119,12 @@ class AlfredGame {
   std::vector<uint8_t> clean_type_, heat_type_,
       cool_type_;                    // [rtype]: sink(basin), microwave, fridge
   std::vector<uint8_t> knife_type_;  // [otype]: knife, butterknife
+
+  AlfredState initial_state_;
+  std::string intro_;
+  // Every "go to R" in command order; the ones at the agent's location are left out per step.
+  std::vector<std::pair<std::string, GroundAction>> gotos_;
+  uint64_t goal_predicates_ = 0;  // bit per Pred the goal reads: re-check only when one changes
 
   AlfredState state_;
   bool won_ = false;

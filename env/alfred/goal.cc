@@ -1,5 +1,7 @@
 // The goal check: the problem's :goal formula evaluated over the current state, as fast-downward
 // checks it (existential variables range over every entity of their type).
+#include <algorithm>
+
 #include "env/alfred/alfred_game.h"
 
 namespace viper::env::alfred {
@@ -34,14 +36,34 @@ class GoalEvaluator {
   }
 
  private:
+  // Whether the conjuncts planned at `level` hold under the current binding.
+  bool LevelHolds(const Formula& f, int level) {
+    const Formula& body = f.children[0];
+    for (size_t c = 0; c < f.conjunct_levels.size(); ++c) {
+      if (f.conjunct_levels[c] == level && !Eval(body.children[c])) return false;
+    }
+    return true;
+  }
+
   bool Quantify(const Formula& f, size_t v) {
     const bool exists = f.op == Formula::Op::kExists;
-    if (v == f.variables.size()) return Eval(f.children[0]);
+    const bool planned = !f.conjunct_levels.empty();
+    const int level = static_cast<int>(v);
+    if (v == f.variables.size()) return planned ? LevelHolds(f, level) : Eval(f.children[0]);
+    if (v == 0 && planned && !LevelHolds(f, -1)) {
+      // The body is false whatever the binding: exists fails; forall fails unless vacuous.
+      if (exists) return false;
+      for (const auto& [slot, kind] : f.variables) {
+        if (g_.problem().count(kind) == 0) return true;
+      }
+      return false;
+    }
     const auto [slot, kind] = f.variables[v];
     const int n = g_.problem().count(kind);
     for (int i = 0; i < n; ++i) {
       binding_[slot] = i;
-      if (Quantify(f, v + 1) == exists) return exists;
+      const bool holds = (!planned || LevelHolds(f, level)) && Quantify(f, v + 1);
+      if (holds == exists) return exists;
     }
     return !exists;
   }
@@ -101,6 +123,29 @@ class GoalEvaluator {
 };
 
 }  // namespace
+
+void PlanQuantifiers(Formula& f) {
+  for (Formula& c : f.children) PlanQuantifiers(c);
+  if ((f.op != Formula::Op::kExists && f.op != Formula::Op::kForall) || f.children.empty() ||
+      f.children[0].op != Formula::Op::kAnd) {
+    return;
+  }
+  f.conjunct_levels.clear();
+  for (const Formula& conjunct : f.children[0].children) {
+    int level = -1;
+    if (conjunct.op != Formula::Op::kAtom) {
+      level = static_cast<int>(f.variables.size());
+    } else {
+      for (const Term& t : conjunct.terms) {
+        if (!t.is_variable) continue;
+        for (size_t v = 0; v < f.variables.size(); ++v) {
+          if (f.variables[v].first == t.index) level = std::max(level, static_cast<int>(v));
+        }
+      }
+    }
+    f.conjunct_levels.push_back(level);
+  }
+}
 
 bool AlfredGame::CheckGoal() { return GoalEvaluator(*this, &goal_binding_).Eval(problem_.goal); }
 

@@ -63,7 +63,14 @@ struct Formula {
   std::vector<std::pair<int, Kind>> variables;  // kExists / kForall: (slot, kind)
   Pred pred = Pred::kEquals;                    // kAtom
   std::vector<Term> terms;                      // kAtom
+  // kExists / kForall over an `and`: for each conjunct, the variable (position in `variables`)
+  // after whose binding it can be checked (-1: before any; variables.size(): after all), so a
+  // search prunes early. Filled by PlanQuantifiers.
+  std::vector<int> conjunct_levels;
 };
+
+// Fills conjunct_levels throughout `f`.
+void PlanQuantifiers(Formula& f);
 
 struct Entity {
   std::string id;    // lowercased PDDL name, e.g. "drawer_bar__plus_01_dot_58_bar_..."
