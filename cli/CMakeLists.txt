@@ -7,6 +7,7 @@ add_executable(viper
   captioner_serve_command.cc
   env_commands.cc
   env_diff_command.cc
+  env_scene_stats_command.cc
   env_serve_command.cc
   expert_command.cc
   explain_command.cc
