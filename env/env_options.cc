@@ -34,8 +34,10 @@ absl::Status EnvSource::Validate() const {
         "the alfworld backend needs data (the ALFWorld data folder) or address (a running "
         "`viper env serve --backend alfworld`)");
   }
-  if (backend == EnvBackend::kBuiltin && !data.empty()) {
-    return absl::InvalidArgumentError("data is read by the alfworld backend only (backend is builtin)");
+  if (backend == EnvBackend::kBuiltin && !data.empty() && !address.empty()) {
+    return absl::InvalidArgumentError(
+        "data and address exclude each other on the builtin backend (data: real game files played "
+        "in this process; address: a running EnvService)");
   }
   return absl::OkStatus();
 }

@@ -28,6 +28,7 @@ struct EnvSource {
   std::string data;             // alfworld: the ALFWorld data folder ($ALFWORLD_DATA)
   std::string auth_token_file;  // bearer token for the service (first line)
 
+  // builtin + data: real ALFWorld game files played in this process by the built-in engine.
   bool remote() const { return backend != EnvBackend::kBuiltin || !address.empty(); }
   absl::Status Validate() const;
 };

@@ -112,6 +112,10 @@ def _trial_reason_skipped(trial_dir):
 def list_split(root, split):
     """The split's playable games, sorted by name. Unknown split: GameListError naming the known."""
     split_dir = os.path.join(root, split)
+    # "train" falls back to the 200-game train sample (valid_train) when there is no train folder,
+    # as the built-in engine's GameLibrary does.
+    if split == "train" and not os.path.isdir(split_dir) and os.path.isdir(os.path.join(root, "valid_train")):
+        split_dir = os.path.join(root, "valid_train")
     if not split or "/" in split or split in (".", "..") or not os.path.isdir(split_dir):
         raise GameListError(f"unknown split {split!r} in {root} (has: {', '.join(available_splits(root)) or 'none'})")
     games, skipped = [], []

@@ -15,7 +15,9 @@
 #include "absl/strings/strip.h"
 #include "absl/time/clock.h"
 #include "common/file_io.h"
+#include "env/alfred/game_library.h"
 #include "env/service/env_batch.h"
+#include "env/service/real_game_batch.h"
 #include "env/service/remote_env.h"
 
 #ifndef VIPER_SOURCE_DIR
@@ -157,7 +159,13 @@ AlfworldServiceProcess::~AlfworldServiceProcess() {
 absl::StatusOr<std::unique_ptr<BatchedEnv>> OpenEnvs(const EnvSource& source, int max_slots,
                                                      const std::string& session_id) {
   if (absl::Status s = source.Validate(); !s.ok()) return s;
-  if (!source.remote()) return std::make_unique<LocalEnvBatch>(std::max(1, max_slots));
+  if (!source.remote()) {
+    if (source.data.empty()) return std::make_unique<LocalEnvBatch>(std::max(1, max_slots));
+    absl::StatusOr<std::shared_ptr<alfred::GameLibrary>> library =
+        alfred::GameLibrary::Open(source.data);
+    if (!library.ok()) return library.status();
+    return std::make_unique<RealGameBatch>(*std::move(library), std::max(1, max_slots));
+  }
   std::unique_ptr<AlfworldServiceProcess> process;
   std::string address = source.address;
   if (address.empty()) {

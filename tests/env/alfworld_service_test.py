@@ -9,6 +9,7 @@ and `won` at every step.
 """
 
 import collections
+import json
 import warnings
 import os
 import random
@@ -187,6 +188,31 @@ class AlfworldServiceTest(unittest.TestCase):
         # The real expert wins some episodes (its success is a measured fact, reported by
         # `viper eval --agents expert`); zero would mean expert_action is not the expert's.
         self.assertGreater(wins, 0)
+
+
+class BothBackendsTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.mkdtemp(prefix="alfworld-backends-test-")
+        with tarfile.open(os.path.join(GAMES_DIR, "alfworld-valid_seen.tar.xz")) as t:
+            t.extractall(cls.tmp, filter="data")
+
+    @classmethod
+    def tearDownClass(cls):
+        shutil.rmtree(cls.tmp, ignore_errors=True)
+
+    def test_seeded_random_agent_scores_the_same_on_both_engines(self):
+        """`viper eval --agents random` draws from the admissible lists with a fixed seed, so the real
+        engine (alfworld backend) and the built-in engine reading the same files must agree."""
+        tables = []
+        for backend in (["--env-backend", "alfworld"], []):
+            out = subprocess.run([VIPER, "eval", "--agents", "random,expert", "--split", "valid_seen", "--max-games", "12",
+                                  "--episode-cap", "15", "--env-data", self.tmp, "--json"] + backend,
+                                 capture_output=True, text=True, timeout=600)
+            self.assertEqual(out.returncode, 0, out.stderr[-2000:])
+            tables.append(json.loads(out.stdout))
+        self.assertEqual(tables[0]["rows"]["random"], tables[1]["rows"]["random"])
+        self.assertEqual(tables[0]["rows"]["random"]["episodes"], 12)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ TEST(EnvOptionsTest, BadConfigNamesFileAndKey) {
                         Case{"env:\n  render: maybe\n", "env.render"},
                         Case{"env:\n  backend: thor\n", "unknown env backend 'thor'"},
                         Case{"env:\n  backend: alfworld\n", "needs data"},
-                        Case{"env:\n  data: /games\n", "alfworld backend only"}}) {
+                        Case{"env:\n  data: /games\n  address: 'h:1'\n", "exclude each other"}}) {
     auto o = ParseEnvOptions(c.yaml, "cfg.yaml");
     ASSERT_FALSE(o.ok()) << c.yaml;
     EXPECT_EQ(o.status().code(), absl::StatusCode::kInvalidArgument);

@@ -1,0 +1,49 @@
+// Real ALFWorld games (an ALFWorld data folder) played in this process by the built-in engine's
+// reading of them (env/alfred), behind the batched Reset/Step API: the same texts, admissible
+// commands and wins as ALFWorld's own engine (alfworld_diff_test), thousands of times faster.
+// expert_action is the rule-based expert following the episode's text. Frames are not rendered
+// yet: a reset asking for them is refused.
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <vector>
+
+#include "absl/container/flat_hash_map.h"
+#include "env/alfred/alfred_game.h"
+#include "env/alfred/game_library.h"
+#include "env/env_observation.h"
+#include "env/expert.h"
+
+namespace viper::env {
+
+// Not thread-safe: callers serialise calls.
+class RealGameBatch final : public BatchedEnv {
+ public:
+  RealGameBatch(std::shared_ptr<alfred::GameLibrary> library, int max_slots);
+
+  absl::StatusOr<std::vector<EnvObservation>> Reset(
+      const std::vector<EnvResetItem>& items) override;
+  absl::StatusOr<std::vector<EnvObservation>> Step(const std::vector<EnvStepItem>& items) override;
+  absl::StatusOr<std::vector<GameInfo>> ListGames(Split split, uint64_t seed) override;
+
+ private:
+  struct Slot {
+    alfred::GameFile file;
+    std::shared_ptr<const alfred::Problem> problem;
+    std::unique_ptr<alfred::AlfredGame> game;
+    EnvOptions options;
+    std::string goal;
+    int steps = 0;
+    bool done = false;
+    std::optional<Expert> expert;
+  };
+  EnvObservation Observe(int slot, Slot& s, const std::string& text, double reward,
+                         bool admissible);
+
+  std::shared_ptr<alfred::GameLibrary> library_;
+  int max_slots_;
+  absl::flat_hash_map<int, std::unique_ptr<Slot>> slots_;
+};
+
+}  // namespace viper::env
