@@ -5,6 +5,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "cli/commands.h"
+#include "env/service/env_source.h"
 #include "env/game.h"
 #include "env/household_env.h"
 #include "env/renderer.h"
@@ -131,6 +132,41 @@ int EnvPlay(const Args& args) {
   return 0;
 }
 
+namespace {
+
+// Frames of the env's expert episodes (expert_action) from any env source: a few per game.
+absl::StatusOr<std::pair<std::vector<cv::Mat>, std::vector<std::string>>> FramesFromEnvSource(
+    const env::EnvOptions& options, env::Split split, int wanted) {
+  absl::StatusOr<std::unique_ptr<env::BatchedEnv>> envs = env::OpenEnvs(options.source, 1, "contact-sheet");
+  if (!envs.ok()) return envs.status();
+  absl::StatusOr<std::vector<env::GameInfo>> games = (*envs)->ListGames(split, options.seed);
+  if (!games.ok()) return games.status();
+  std::vector<cv::Mat> frames;
+  std::vector<std::string> captions;
+  env::EnvOptions eo = options;
+  eo.render = true;
+  for (int g = 0; g < static_cast<int>(games->size()) && static_cast<int>(frames.size()) < wanted; ++g) {
+    absl::StatusOr<std::vector<env::EnvObservation>> obs = (*envs)->Reset({{0, split, g, eo}});
+    if (!obs.ok()) return obs.status();
+    int taken = 0;
+    for (int t = 0; taken < 3 && static_cast<int>(frames.size()) < wanted; ++t) {
+      const env::EnvObservation& o = (*obs)[0];
+      if (o.frame.has_value() && t % 2 == 0 && (t > 0 || g == 0)) {
+        cv::Mat rgb(o.frame->height, o.frame->width, CV_8UC3, const_cast<char*>(o.frame->rgb.data()));
+        frames.push_back(rgb.clone());
+        captions.push_back(o.frame->description);
+        ++taken;
+      }
+      if (o.done || o.expert_action.empty()) break;
+      obs = (*envs)->Step({{0, o.expert_action}});
+      if (!obs.ok()) return obs.status();
+    }
+  }
+  return std::make_pair(std::move(frames), std::move(captions));
+}
+
+}  // namespace
+
 int EnvContactSheet(const Args& args) {
   ArgParser p("env contact-sheet", "Renders frames from expert episodes (several games, several steps each) "
                                    "into one PNG grid with the ground-truth description under each frame.");
@@ -145,10 +181,19 @@ int EnvContactSheet(const Args& args) {
   if (!options.ok()) return Fail(options.status());
   auto split = env::ParseSplit(p.GetString("split"));
   if (!split.ok()) return Fail(split.status());
-  auto set = env::GameSet::Create(*split, options->seed);
-  if (!set.ok()) return Fail(set.status());
   const int wanted = static_cast<int>(p.GetInt("frames"));
   if (wanted < 1 || wanted > 256) return Fail(absl::InvalidArgumentError("--frames must be in 1..256"));
+  if (!options->source.data.empty() || options->source.remote()) {
+    absl::StatusOr<std::pair<std::vector<cv::Mat>, std::vector<std::string>>> drawn =
+        FramesFromEnvSource(*options, *split, wanted);
+    if (!drawn.ok()) return Fail(drawn.status());
+    cv::Mat sheet = env::ContactSheet(drawn->first, drawn->second, 4, static_cast<int>(p.GetInt("cell")));
+    if (absl::Status st = env::WritePng(sheet, p.GetString("out")); !st.ok()) return Fail(st);
+    std::cout << "wrote " << p.GetString("out") << " (" << drawn->first.size() << " frames)\n";
+    return 0;
+  }
+  auto set = env::GameSet::Create(*split, options->seed);
+  if (!set.ok()) return Fail(set.status());
   env::HouseholdEnv household(*options);
   env::Renderer renderer(options->image_size);
   std::vector<cv::Mat> frames;

@@ -40,6 +40,18 @@ bool HouseholdEnv::Accessible(int r) const {
   return !Catalog::Get().receptacle(plan().receptacles[r].type).openable || open_[r];
 }
 
+void HouseholdEnv::ShowState(const Game& game, int location, int held, std::vector<ObjectState> objects,
+                             std::vector<bool> open, std::vector<bool> lamp_on) {
+  game_ = game;
+  location_ = location;
+  held_ = held;
+  objects_ = std::move(objects);
+  open_ = std::move(open);
+  lamp_on_ = std::move(lamp_on);
+  done_ = true;
+  admissible_valid_ = false;
+}
+
 std::vector<int> HouseholdEnv::ObjectsIn(int r) const {
   std::vector<int> out;
   for (size_t i = 0; i < objects_.size(); ++i) {

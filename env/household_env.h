@@ -54,6 +54,12 @@ class HouseholdEnv {
   // Admissible commands in the current state, sorted as ALFWorld sorts them.
   const std::vector<std::string>& AdmissibleCommands();
 
+  // Puts this env in the state of a game another engine plays (a real ALFWorld game), for the
+  // renderer and DescribeView only: `location` is a receptacle index or kMiddleOfRoom, `held`
+  // an object index or -1. Ends the episode (Step answers "Nothing happens.").
+  void ShowState(const Game& game, int location, int held, std::vector<ObjectState> objects,
+                 std::vector<bool> open, std::vector<bool> lamp_on);
+
   // State, for the renderer, the service and tests.
   const Game& game() const { return game_; }
   const FloorPlan& plan() const { return *game_.plan; }

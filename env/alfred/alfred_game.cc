@@ -299,6 +299,9 @@ std::string AlfredGame::ObjectText(int o) const {
 
 const std::string& AlfredGame::Reset() {
   state_ = initial_state_;
+  facing_ = state_.agent_location >= 0 && !receptacles_at_[state_.agent_location].empty()
+                ? receptacles_at_[state_.agent_location][0]
+                : -1;
   admissible_valid_ = false;
   last_admissible_ = false;
   won_ = CheckGoal();
@@ -447,6 +450,7 @@ std::string AlfredGame::Execute(const GroundAction& a) {
       return ObjectText(o);
     case ActionKind::kGoto:
       state_.agent_location = a.location;
+      facing_ = r;
       return absl::StrCat("You arrive at ", Name(Kind::kLocation, a.location), ". ",
                           ReceptacleText(r));
     case ActionKind::kOpen:

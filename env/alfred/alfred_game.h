@@ -68,6 +68,8 @@ class AlfredGame {
   // Sorted, distinct, as TextWorld lists them.
   const std::vector<std::string>& AdmissibleCommands();
   bool won() const { return won_; }
+  // The receptacle the agent went to last (-1: the middle of the room), for drawing its view.
+  int facing_receptacle() const { return facing_; }
   bool last_command_admissible() const { return last_admissible_; }
 
   const AlfredState& state() const { return state_; }
@@ -128,6 +130,7 @@ class AlfredGame {
 
   AlfredState state_;
   bool won_ = false;
+  int facing_ = -1;
   bool last_admissible_ = false;
   std::string observation_;
   bool admissible_valid_ = false;

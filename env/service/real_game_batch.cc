@@ -51,12 +51,6 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
     if (absl::Status s = item.options.Validate(); !s.ok()) {
       return absl::InvalidArgumentError(absl::StrCat("items[", i, "].options: ", s.message()));
     }
-    if (item.options.render) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("items[", i,
-                       "].options.render: frames of real ALFWorld games are not rendered yet; set "
-                       "env.render: false"));
-    }
     if (item.options.data_version != DataVersion::k2_1_1) {
       return absl::InvalidArgumentError(
           absl::StrCat("items[", i, "].options: real game files are data version 2.1.1"));
@@ -94,10 +88,13 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
     std::unique_ptr<Slot>& slot = slots_[items[i].slot];
     Slot& s = *fresh[i];
     // The engine object is kept when the slot replays its game (its tables need no rebuilding).
-    if (slot != nullptr && slot->problem == s.problem) {
-      s.game = std::move(slot->game);
-    } else {
-      s.game = std::make_unique<alfred::AlfredGame>(*s.problem);
+    const bool same_game = slot != nullptr && slot->problem == s.problem;
+    s.game = same_game ? std::move(slot->game) : std::make_unique<alfred::AlfredGame>(*s.problem);
+    if (s.options.render) {
+      s.view = same_game && slot->view ? std::move(slot->view)
+                                       : std::make_unique<RealGameView>(*s.problem, s.file.name);
+      s.shown = std::make_unique<HouseholdEnv>(s.options);
+      s.renderer = std::make_unique<Renderer>(s.options.image_size);
     }
     const std::string& welcome = s.game->Reset();
     s.goal = alfred::GoalOf(s.problem->task);
@@ -159,6 +156,10 @@ EnvObservation RealGameBatch::Observe(int slot, Slot& s, const std::string& text
   obs.steps = s.steps;
   obs.command_admissible = admissible;
   if (!s.done && s.expert.has_value()) obs.expert_action = s.expert->NextAction();
+  if (s.options.render) {
+    s.view->Show(*s.game, *s.shown);
+    obs.frame = ToEnvFrame(s.renderer->Render(*s.shown));
+  }
   return obs;
 }
 

@@ -1,8 +1,8 @@
 // Real ALFWorld games (an ALFWorld data folder) played in this process by the built-in engine's
 // reading of them (env/alfred), behind the batched Reset/Step API: the same texts, admissible
 // commands and wins as ALFWorld's own engine (alfworld_diff_test), thousands of times faster.
-// expert_action is the rule-based expert following the episode's text. Frames are not rendered
-// yet: a reset asking for them is refused.
+// expert_action is the rule-based expert following the episode's text. Frames come from the
+// project's renderer drawing the engine's state (RealGameView): they stand in for THOR's.
 #pragma once
 
 #include <memory>
@@ -14,6 +14,9 @@
 #include "env/alfred/game_library.h"
 #include "env/env_observation.h"
 #include "env/expert.h"
+#include "env/household_env.h"
+#include "env/renderer.h"
+#include "env/service/real_game_view.h"
 
 namespace viper::env {
 
@@ -37,6 +40,10 @@ class RealGameBatch final : public BatchedEnv {
     int steps = 0;
     bool done = false;
     std::optional<Expert> expert;
+    // Rendering slots only: the drawable view of the game and the env it is shown through.
+    std::unique_ptr<RealGameView> view;
+    std::unique_ptr<HouseholdEnv> shown;
+    std::unique_ptr<Renderer> renderer;
   };
   EnvObservation Observe(int slot, Slot& s, const std::string& text, double reward,
                          bool admissible);
