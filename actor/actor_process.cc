@@ -15,8 +15,9 @@
 #include "common/metrics/metrics_http_server.h"
 #include "common/random.h"
 #include "common/status_macros.h"
-#include "env/service/env_batch.h"
 #include "env/game.h"
+#include "env/service/env_batch.h"
+#include "env/service/env_source.h"
 #include "grpcpp/create_channel.h"
 #include "grpcpp/security/credentials.h"
 #include "models/core/device.h"
@@ -29,7 +30,8 @@ namespace {
 class TimedDescriber final : public agent::Describer {
  public:
   TimedDescriber(agent::Describer* inner, Histogram* h) : inner_(inner), h_(h) {}
-  absl::StatusOr<std::vector<std::string>> Describe(const std::vector<const env::EnvObservation*>& o) override {
+  absl::StatusOr<std::vector<std::string>> Describe(
+      const std::vector<const env::EnvObservation*>& o) override {
     const auto t0 = std::chrono::steady_clock::now();
     auto r = inner_->Describe(o);
     h_->Observe(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -46,7 +48,8 @@ class TimedDescriber final : public agent::Describer {
 class TimedChooser final : public agent::ActionChooser {
  public:
   TimedChooser(agent::ActionChooser* inner, Histogram* h) : inner_(inner), h_(h) {}
-  absl::StatusOr<std::vector<agent::Choice>> Choose(const std::vector<agent::Decision>& d) override {
+  absl::StatusOr<std::vector<agent::Choice>> Choose(
+      const std::vector<agent::Decision>& d) override {
     const auto t0 = std::chrono::steady_clock::now();
     auto r = inner_->Choose(d);
     h_->Observe(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -68,7 +71,8 @@ uint64_t IncarnationOf(const ActorProcessOptions& o) {
   if (o.incarnation != 0) return o.incarnation;
   std::random_device rd;
   return MixSeed((static_cast<uint64_t>(rd()) << 32) ^ rd(),
-                 std::chrono::system_clock::now().time_since_epoch().count()) | 1;
+                 std::chrono::system_clock::now().time_since_epoch().count()) |
+         1;
 }
 
 // The actor's metric families and the /metrics server that exposes them (null without a port).
@@ -85,11 +89,15 @@ struct ActorMetrics {
 
 absl::Status RegisterMetrics(ActorMetrics* m) {
   MetricsRegistry& r = m->registry;
-  VIPER_ASSIGN_OR_RETURN(m->steps, r.AddCounter("viper_actor_env_steps_total", "Environment steps."));
-  VIPER_ASSIGN_OR_RETURN(m->episodes, r.AddCounter("viper_actor_episodes_total",
-                                                   "Finished episodes by task type and result.", {"task", "won"}));
-  VIPER_ASSIGN_OR_RETURN(m->version, r.AddGauge("viper_actor_policy_version", "LoRA version acting now."));
-  VIPER_ASSIGN_OR_RETURN(m->outbox, r.AddGauge("viper_actor_outbox_episodes", "Episodes not yet acknowledged."));
+  VIPER_ASSIGN_OR_RETURN(m->steps,
+                         r.AddCounter("viper_actor_env_steps_total", "Environment steps."));
+  VIPER_ASSIGN_OR_RETURN(
+      m->episodes, r.AddCounter("viper_actor_episodes_total",
+                                "Finished episodes by task type and result.", {"task", "won"}));
+  VIPER_ASSIGN_OR_RETURN(m->version,
+                         r.AddGauge("viper_actor_policy_version", "LoRA version acting now."));
+  VIPER_ASSIGN_OR_RETURN(
+      m->outbox, r.AddGauge("viper_actor_outbox_episodes", "Episodes not yet acknowledged."));
   VIPER_ASSIGN_OR_RETURN(m->caption, r.AddHistogram("viper_actor_caption_seconds",
                                                     "One batched describe call (all envs).",
                                                     ExponentialBuckets(0.0005, 2, 16)));
@@ -100,13 +108,15 @@ absl::Status RegisterMetrics(ActorMetrics* m) {
 }
 
 // On options.metrics_port, else actors.metrics_port_base + index; not at all when neither is set.
-absl::Status ServeMetrics(const config::RunConfig& c, const ActorProcessOptions& o, ActorMetrics* m) {
-  const int metrics_port = o.metrics_port > 0 ? o.metrics_port
+absl::Status ServeMetrics(const config::RunConfig& c, const ActorProcessOptions& o,
+                          ActorMetrics* m) {
+  const int metrics_port = o.metrics_port > 0              ? o.metrics_port
                            : c.actor_metrics_port_base > 0 ? c.actor_metrics_port_base + o.index
                                                            : 0;
   if (metrics_port > 0) {
-    VIPER_ASSIGN_OR_RETURN(m->http,
-                           MetricsHttpServer::Start(&m->registry, absl::StrCat(c.bind_host, ":", metrics_port)));
+    VIPER_ASSIGN_OR_RETURN(
+        m->http,
+        MetricsHttpServer::Start(&m->registry, absl::StrCat(c.bind_host, ":", metrics_port)));
   }
   return absl::OkStatus();
 }
@@ -114,8 +124,8 @@ absl::Status ServeMetrics(const config::RunConfig& c, const ActorProcessOptions&
 // Base + initial LoRA; the learner's weights replace the LoRA before the first step.
 absl::StatusOr<std::unique_ptr<agent::Policy>> LoadPolicy(const config::RunConfig& c) {
   agent::PolicyOptions po;
-  po.normalisation =
-      c.normalisation == "sum" ? models::ScoreNormalisation::kSum : models::ScoreNormalisation::kTokenMean;
+  po.normalisation = c.normalisation == "sum" ? models::ScoreNormalisation::kSum
+                                              : models::ScoreNormalisation::kTokenMean;
   po.temperature = c.temperature;
   VIPER_ASSIGN_OR_RETURN(po.device, models::ParseAvailableDevice(c.device));
   VIPER_ASSIGN_OR_RETURN(po.dtype, models::ParseDtype(c.dtype));
@@ -143,7 +153,8 @@ struct LearnerLink {
   EpisodeOutbox outbox;
 
  private:
-  static WeightWatcherOptions WatcherOptions(const config::RunConfig& c, const std::string& actor_id, const Log& log) {
+  static WeightWatcherOptions WatcherOptions(const config::RunConfig& c,
+                                             const std::string& actor_id, const Log& log) {
     WeightWatcherOptions wo;
     wo.auth_token = c.auth_token;
     wo.actor_id = actor_id;
@@ -160,10 +171,11 @@ struct LearnerLink {
 
 // Acting starts with the learner's weights, not the initial LoRA: waits up to 5 minutes for the
 // first version and applies it to `policy`.
-absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> WaitForFirstWeights(WeightWatcher* watcher,
-                                                                               agent::Policy* policy) {
+absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> WaitForFirstWeights(
+    WeightWatcher* watcher, agent::Policy* policy) {
   VIPER_ASSIGN_OR_RETURN(auto first, watcher->WaitForVersion(0, absl::Minutes(5)));
-  if (first == nullptr) return absl::DeadlineExceededError("no weights from the learner within 5 minutes");
+  if (first == nullptr)
+    return absl::DeadlineExceededError("no weights from the learner within 5 minutes");
   VIPER_RETURN_IF_ERROR(agent::ApplyWeights(policy, *first));
   return first;
 }
@@ -182,9 +194,11 @@ Perception MakePerception(const config::RunConfig& c) {
     co.max_retries = 20;
     co.deadline = absl::Seconds(120);
     p.caption_client = std::make_unique<captioner_service::CaptionClient>(
-        grpc::CreateChannel(absl::StrCat(c.captioner_host, ":", c.captioner_port), grpc::InsecureChannelCredentials()),
+        grpc::CreateChannel(absl::StrCat(c.captioner_host, ":", c.captioner_port),
+                            grpc::InsecureChannelCredentials()),
         co);
-    p.describer = agent::MakeServiceDescriber(p.caption_client.get(), captioner_service::CaptionSettings());
+    p.describer =
+        agent::MakeServiceDescriber(p.caption_client.get(), captioner_service::CaptionSettings());
   } else if (c.perception == "text_oracle") {
     p.describer = agent::MakeTextOracleDescriber();
   } else {
@@ -193,7 +207,8 @@ Perception MakePerception(const config::RunConfig& c) {
   return p;
 }
 
-agent::RunnerOptions RunnerOptionsFor(const config::RunConfig& c, const std::string& actor_id, uint64_t incarnation) {
+agent::RunnerOptions RunnerOptionsFor(const config::RunConfig& c, const std::string& actor_id,
+                                      uint64_t incarnation) {
   agent::RunnerOptions ro;
   ro.num_envs = c.envs_per_actor;
   ro.env = c.env;
@@ -240,7 +255,8 @@ class ActingLoop {
   bool stopping() const { return p_.options.stop != nullptr && p_.options.stop->load(); }
 
   std::optional<agent::GameRef> NextGame() {
-    if (stopping() || (p_.options.max_episodes > 0 && started_ >= p_.options.max_episodes)) return std::nullopt;
+    if (stopping() || (p_.options.max_episodes > 0 && started_ >= p_.options.max_episodes))
+      return std::nullopt;
     ++started_;
     return agent::GameRef{split_, static_cast<int>(rng_.Uniform(num_games_))};
   }
@@ -285,9 +301,11 @@ absl::Status ActingLoop::OnEpisode(protocol::Episode e) {
 
 void ActingLoop::LogProgress() const {
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0_).count();
-  SayProgress(p_.options, absl::StrFormat("%s: %d episodes, success %.2f, %.1f steps/s, version %d, outbox %d",
-                                          p_.actor_id, finished_, static_cast<double>(won_) / finished_,
-                                          p_.runner->env_steps() / secs, version_, p_.learner->outbox.queued()));
+  SayProgress(
+      p_.options,
+      absl::StrFormat("%s: %d episodes, success %.2f, %.1f steps/s, version %d, outbox %d",
+                      p_.actor_id, finished_, static_cast<double>(won_) / finished_,
+                      p_.runner->env_steps() / secs, version_, p_.learner->outbox.queued()));
 }
 
 bool ActingLoop::BetweenSteps() {
@@ -303,7 +321,8 @@ void ActingLoop::WaitForStepBudget() {
   // learner's next one (counting sent steps, not taken ones: the learner only sees finished
   // episodes, so waiting on unfinished ones would stall everybody).
   WeightWatcher& watcher = p_.learner->watcher;
-  while (budget_ > 0 && sent_steps_since_version_ >= budget_ && !stopping() && watcher.latest_version() <= version_) {
+  while (budget_ > 0 && sent_steps_since_version_ >= budget_ && !stopping() &&
+         watcher.latest_version() <= version_) {
     (void)watcher.WaitForVersion(version_ + 1, absl::Milliseconds(500));
   }
 }
@@ -316,8 +335,8 @@ void ActingLoop::RefreshWeights() {
   auto latest = watcher.Latest();
   if (latest == nullptr || latest->version <= version_) return;
   if (absl::Status s = agent::ApplyWeights(p_.policy, *latest); !s.ok()) {
-    SayProgress(p_.options,
-                absl::StrCat(p_.actor_id, ": refusing weights version ", latest->version, ": ", s.message()));
+    SayProgress(p_.options, absl::StrCat(p_.actor_id, ": refusing weights version ",
+                                         latest->version, ": ", s.message()));
     return;
   }
   version_ = latest->version;
@@ -336,7 +355,8 @@ absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) 
   VIPER_RETURN_IF_ERROR(RegisterMetrics(&metrics));
   VIPER_RETURN_IF_ERROR(ServeMetrics(c, o, &metrics));
   VIPER_ASSIGN_OR_RETURN(auto policy, LoadPolicy(c));
-  LearnerLink learner(c, actor_id, [&](absl::string_view l) { SayProgress(o, absl::StrCat(actor_id, ": ", l)); });
+  LearnerLink learner(
+      c, actor_id, [&](absl::string_view l) { SayProgress(o, absl::StrCat(actor_id, ": ", l)); });
   VIPER_ASSIGN_OR_RETURN(auto first, WaitForFirstWeights(&learner.watcher, policy.get()));
   const int64_t version = first->version;
 
@@ -345,20 +365,26 @@ absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) 
   agent::PolicyChooser sampler(policy.get(), /*greedy=*/false, MixSeed(c.seed, incarnation));
   TimedChooser chooser(&sampler, metrics.scoring->Get());
   VIPER_ASSIGN_OR_RETURN(env::Split split, env::ParseSplit(c.actor_split));
-  VIPER_ASSIGN_OR_RETURN(auto games, env::GameSet::Create(split, c.env.seed));
-  env::LocalEnvBatch envs(c.envs_per_actor);
-  agent::EpisodeRunner runner(&envs, &describer, &chooser, RunnerOptionsFor(c, actor_id, incarnation));
+  // The run config's env: section names the environments (built-in, real game files, or an
+  // EnvService such as ALFWorld's own engine).
+  VIPER_ASSIGN_OR_RETURN(
+      std::unique_ptr<env::BatchedEnv> envs,
+      env::OpenEnvs(c.env.source, c.envs_per_actor, absl::StrCat(actor_id, "-", incarnation)));
+  VIPER_ASSIGN_OR_RETURN(std::vector<env::GameInfo> games, envs->ListGames(split, c.env.seed));
+  agent::EpisodeRunner runner(envs.get(), &describer, &chooser,
+                              RunnerOptionsFor(c, actor_id, incarnation));
   runner.set_policy_version(version);
   metrics.version->Get()->Set(static_cast<double>(version));
-  SayProgress(o, absl::StrFormat("%s: incarnation %d, %d envs, perception %s, acting with version %d", actor_id,
-                                 incarnation, c.envs_per_actor, c.perception, version));
+  SayProgress(o,
+              absl::StrFormat("%s: incarnation %d, %d envs, perception %s, acting with version %d",
+                              actor_id, incarnation, c.envs_per_actor, c.perception, version));
 
-  ActingLoop loop({c, o, actor_id, policy.get(), &learner, &runner, &metrics}, split, games.size(),
-                  MixSeed(c.seed, incarnation), version);
+  ActingLoop loop({c, o, actor_id, policy.get(), &learner, &runner, &metrics}, split,
+                  static_cast<int>(games.size()), MixSeed(c.seed, incarnation), version);
   absl::Status run = loop.Run();
   learner.Close();
-  SayProgress(o, absl::StrFormat("%s: stopped after %d episodes (%d env steps)", actor_id, loop.finished(),
-                                 runner.env_steps()));
+  SayProgress(o, absl::StrFormat("%s: stopped after %d episodes (%d env steps)", actor_id,
+                                 loop.finished(), runner.env_steps()));
   return run;
 }
 

@@ -95,17 +95,22 @@ int EnvDiff(const Args& args) {
     }
     ++c.episodes;
     const std::string path = GamePath(p.GetString("data"), episode["split"], episode["game"]);
-    auto& game = games[path];
+    const std::string key = path + "@" + episode.value("data_version", "2.1.1");
+    auto& game = games[key];
     bool differed = false;
     if (game == nullptr) {
       absl::StatusOr<env::alfred::Problem> problem = env::alfred::LoadTwPddl(path);
       if (!problem.ok()) {
         Record(c, "load", episode, 0, "loaded", std::string(problem.status().message()), &differed);
         ++c.episodes_differing;
-        games.erase(path);
+        games.erase(key);
         continue;
       }
-      game = std::make_unique<env::alfred::AlfredGame>(*std::move(problem));
+      // Transcripts of patched (2.1.3) play name their version; the file itself is 2.1.1.
+      const env::alfred::GrammarVersion version = episode.value("data_version", "2.1.1") == "2.1.1"
+                                                      ? env::alfred::GrammarVersion::k2_1_1
+                                                      : env::alfred::GrammarVersion::k2_1_2;
+      game = std::make_unique<env::alfred::AlfredGame>(*std::move(problem), version);
     }
     CompareStep(c, *game, game->Reset(), episode, 0, &differed);
     for (size_t t = 1; t < episode["steps"].size(); ++t) {

@@ -11,6 +11,23 @@ namespace viper::env::alfred {
 namespace {
 
 constexpr char kNothingHappens[] = "Nothing happens.";
+// The help action's feedback as ALFWorld's patch script writes it (TextWorld drops the leading
+// newline).
+constexpr char kHelpText[] =
+    "Available commands:\n"
+    "  look:                             look around your current location\n"
+    "  inventory:                        check your current inventory\n"
+    "  go to (receptacle):               move to a receptacle\n"
+    "  open (receptacle):                open a receptacle\n"
+    "  close (receptacle):               close a receptacle\n"
+    "  take (object) from (receptacle):  take an object from a receptacle\n"
+    "  move (object) to (receptacle):  place an object in or on a receptacle\n"
+    "  examine (something):              examine a receptacle or an object\n"
+    "  use (object):                     use an object\n"
+    "  heat (object) with (receptacle):  heat an object using a receptacle\n"
+    "  clean (object) with (receptacle): clean an object using a receptacle\n"
+    "  cool (object) with (receptacle):  cool an object using a receptacle\n"
+    "  slice (object) with (object):     slice an object using a sharp object\n";
 
 int FindEntity(const Problem& p, Kind k, absl::string_view id) {
   const std::vector<Entity>& list = p.of(k);
@@ -36,7 +53,10 @@ std::string DisplayList(const std::vector<std::string>& items) {
   return out;
 }
 
-AlfredGame::AlfredGame(Problem problem) : problem_(std::move(problem)) {
+AlfredGame::AlfredGame(Problem problem) : AlfredGame(std::move(problem), GrammarVersion::k2_1_1) {}
+
+AlfredGame::AlfredGame(Problem problem, GrammarVersion play_as) : problem_(std::move(problem)) {
+  version_ = problem_.grammar == GrammarVersion::k2_1_2 ? GrammarVersion::k2_1_2 : play_as;
   LoadStatics();
   goal_binding_.assign(problem_.goal_variables, -1);
   PlanQuantifiers(problem_.goal);
@@ -343,6 +363,7 @@ void AlfredGame::BuildAdmissible() {
   auto oname = [&](int o) -> const std::string& { return Name(Kind::kObject, o); };
   if (l >= 0) AddAction({ActionKind::kLook}, "look");
   AddAction({ActionKind::kInventory}, "inventory");
+  if (version_ == GrammarVersion::k2_1_2) AddAction({ActionKind::kHelp}, "help");
   for (int r : here) {
     const int16_t r16 = static_cast<int16_t>(r);
     AddAction({ActionKind::kExamineReceptacle, -1, r16}, absl::StrCat("examine ", rname(r)));
@@ -370,7 +391,9 @@ void AlfredGame::BuildAdmissible() {
       const int rt = receptacle_type_[r], ot = object_type_[o];
       if (reachable && rt >= 0 && ot >= 0 && can_contain_[rt * problem_.count(Kind::kOType) + ot]) {
         AddAction({ActionKind::kPut, o16, r16},
-                  absl::StrCat("put ", oname(o), " in/on ", rname(r)));
+                  version_ == GrammarVersion::k2_1_2
+                      ? absl::StrCat("move ", oname(o), " to ", rname(r))
+                      : absl::StrCat("put ", oname(o), " in/on ", rname(r)));
       }
       if (rt >= 0 && cleanable_[o] && clean_type_[rt]) {
         AddAction({ActionKind::kClean, o16, r16},
@@ -440,6 +463,8 @@ std::string AlfredGame::Execute(const GroundAction& a) {
   const std::string& on = o >= 0 ? Name(Kind::kObject, o) : problem_.task;
   const std::string& rn = r >= 0 ? Name(Kind::kReceptacle, r) : problem_.task;
   switch (a.kind) {
+    case ActionKind::kHelp:
+      return kHelpText;
     case ActionKind::kLook:
       return LookText();
     case ActionKind::kInventory:
@@ -451,8 +476,11 @@ std::string AlfredGame::Execute(const GroundAction& a) {
     case ActionKind::kGoto:
       state_.agent_location = a.location;
       facing_ = r;
-      return absl::StrCat("You arrive at ", Name(Kind::kLocation, a.location), ". ",
-                          ReceptacleText(r));
+      // 2.1.1 names the location ("loc 12"), 2.1.2+ the receptacle.
+      return absl::StrCat(
+          "You arrive at ",
+          version_ == GrammarVersion::k2_1_2 ? rn : Name(Kind::kLocation, a.location), ". ",
+          ReceptacleText(r));
     case ActionKind::kOpen:
       state_.opened[r] = 1;
       return absl::StrCat("You open the ", rn, ". ", ReceptacleText(r));
@@ -472,7 +500,9 @@ std::string AlfredGame::Execute(const GroundAction& a) {
       state_.object_at_location[o * NumLocations() + l] = 1;
       state_.held[o] = 0;
       state_.holds_any = false;
-      return absl::StrCat("You put the ", on, " in/on the ", rn, ".");
+      return version_ == GrammarVersion::k2_1_2
+                 ? absl::StrCat("You move the ", on, " to the ", rn, ".")
+                 : absl::StrCat("You put the ", on, " in/on the ", rn, ".");
     case ActionKind::kClean:
       state_.clean[o] = 1;
       return absl::StrCat("You clean the ", on, " using the ", rn, ".");
@@ -511,6 +541,7 @@ const std::string& AlfredGame::Step(absl::string_view command) {
   auto bit = [](Pred p) { return uint64_t{1} << static_cast<int>(p); };
   uint64_t changed = 0;
   switch (action.kind) {
+    case ActionKind::kHelp:
     case ActionKind::kLook:
     case ActionKind::kInventory:
     case ActionKind::kExamineReceptacle:

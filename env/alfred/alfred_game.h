@@ -15,6 +15,7 @@
 namespace viper::env::alfred {
 
 enum class ActionKind : uint8_t {
+  kHelp,
   kLook,
   kInventory,
   kExamineReceptacle,
@@ -55,7 +56,11 @@ struct AlfredState {
 
 class AlfredGame {
  public:
+  // Plays the file's grammar version, or 2.1.2+ for a 2.1.1 file (as ALFWorld's patch script
+  // would make it); a 2.1.2+ file is always played as 2.1.2+.
   explicit AlfredGame(Problem problem);
+  AlfredGame(Problem problem, GrammarVersion play_as);
+  GrammarVersion version() const { return version_; }
 
   const Problem& problem() const { return problem_; }
   const std::string& task() const { return problem_.task; }
@@ -131,6 +136,7 @@ class AlfredGame {
   AlfredState state_;
   bool won_ = false;
   int facing_ = -1;
+  GrammarVersion version_ = GrammarVersion::k2_1_1;
   bool last_admissible_ = false;
   std::string observation_;
   bool admissible_valid_ = false;

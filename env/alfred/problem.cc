@@ -8,6 +8,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_replace.h"
+#include "absl/types/span.h"
 #include "env/alfred/sexpr.h"
 #include "nlohmann/json.hpp"
 
@@ -260,12 +261,21 @@ class ProblemBuilder {
   absl::flat_hash_map<std::string, int> index_of_;
 };
 
-// The 2.1.1 grammar's rules that the engine's texts reproduce; a file whose grammar lacks one is
-// not a grammar this engine plays.
-constexpr const char* kGrammar211Markers[] = {
-    R"("rhs": "-= Welcome to TextWorld, ALFRED! =-\n\n#look.feedback#\n\n#task#")",
+// The grammar rules that the engine's texts reproduce; a file whose grammar lacks one is not a
+// grammar this engine plays. The common ones, then 2.1.1's and 2.1.2+'s (ALFWorld's
+// scripts/patch_tw-pddl.py: arrival names the receptacle, "move O to R", a help action).
+constexpr const char* kGrammar211Only[] = {
     R"("rhs": "You arrive at {lend.name}. #examineReceptacle.feedback#")",
     R"(template :: "put {o} in/on {r}";)",
+};
+constexpr const char* kGrammar212Only[] = {
+    R"("rhs": "You arrive at {r.name}. #examineReceptacle.feedback#")",
+    R"(template :: "move {o} to {r}";)",
+    R"(You move the {o.name} to the {r.name}.)",
+    "action help {",
+};
+constexpr const char* kGrammarCommon[] = {
+    R"("rhs": "-= Welcome to TextWorld, ALFRED! =-\n\n#look.feedback#\n\n#task#")",
     R"(template :: "go to [{r.name | receptacleatlocation(r:receptacle, lend:location)}]";)",
     R"("rhs": "You are in the middle of a room. Looking quickly around you, you see #list_appliances#.")",
     R"("rhs": "There's nothing special about {o.name}.")",
@@ -287,7 +297,32 @@ absl::StatusOr<std::string> TaskSentence(const std::string& grammar) {
   return task[0]["rhs"].get<std::string>();
 }
 
-absl::Status CheckDomain(const std::string& domain) {
+bool HasAll(const std::string& grammar, absl::Span<const char* const> markers,
+            const char** missing) {
+  for (const char* m : markers) {
+    if (!absl::StrContains(grammar, m)) {
+      *missing = m;
+      return false;
+    }
+  }
+  return true;
+}
+
+absl::StatusOr<GrammarVersion> DetectGrammar(const std::string& grammar) {
+  const char* missing = nullptr;
+  if (!HasAll(grammar, kGrammarCommon, &missing)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("grammar is not ALFWorld's (it lacks ", missing, ")"));
+  }
+  const char* missing_212 = nullptr;
+  if (HasAll(grammar, kGrammar211Only, &missing)) return GrammarVersion::k2_1_1;
+  if (HasAll(grammar, kGrammar212Only, &missing_212)) return GrammarVersion::k2_1_2;
+  return absl::InvalidArgumentError(
+      absl::StrCat("grammar is neither ALFWorld's 2.1.1 grammar (it lacks ", missing,
+                   ") nor its 2.1.2+ one (it lacks ", missing_212, ")"));
+}
+
+absl::Status CheckDomain(const std::string& domain, GrammarVersion version) {
   absl::StatusOr<Sexpr> parsed = ParseSexpr(domain);
   if (!parsed.ok()) return parsed.status();
   if (parsed->Head() != "define" || parsed->items.size() < 2 || !parsed->items[1].is_list ||
@@ -299,12 +334,15 @@ absl::Status CheckDomain(const std::string& domain) {
     if (s.Head() == ":action" && s.items.size() > 1) actions.push_back(s.items[1].atom);
   }
   std::sort(actions.begin(), actions.end());
-  const std::vector<std::string> expected = {
+  std::vector<std::string> expected = {
       "cleanobject",  "closeobject", "coolobject",  "examineobject", "examinereceptacle",
       "gotolocation", "heatobject",  "inventory",   "look",          "openobject",
       "pickupobject", "putobject",   "sliceobject", "toggleobject"};
+  if (version == GrammarVersion::k2_1_2) expected.insert(expected.begin() + 6, "help");
   if (actions != expected) {
-    return absl::InvalidArgumentError("pddl_domain's actions are not alfred.pddl's 14");
+    return absl::InvalidArgumentError(absl::StrCat("pddl_domain's actions are not alfred.pddl's ",
+                                                   expected.size(), " (",
+                                                   GrammarVersionName(version), ")"));
   }
   return absl::OkStatus();
 }
@@ -334,6 +372,10 @@ absl::StatusOr<Problem> BuildProblem(const std::string& problem_text) {
 }
 
 }  // namespace
+
+absl::string_view GrammarVersionName(GrammarVersion v) {
+  return v == GrammarVersion::k2_1_1 ? "2.1.1" : "2.1.2+";
+}
 
 std::vector<std::string> DemangleNames(const std::vector<std::string>& sorted_ids) {
   auto base_name = [](const std::string& id) -> std::pair<std::string, bool> {
@@ -374,19 +416,17 @@ absl::StatusOr<Problem> ParseTwPddl(absl::string_view json_text, absl::string_vi
       return fail(absl::InvalidArgumentError(absl::StrCat("lacks the string '", key, "'")));
     }
   }
-  if (absl::Status s = CheckDomain(game["pddl_domain"].get<std::string>()); !s.ok()) return fail(s);
   const std::string grammar = game["grammar"].get<std::string>();
-  for (const char* marker : kGrammar211Markers) {
-    if (!absl::StrContains(grammar, marker)) {
-      return fail(absl::InvalidArgumentError(
-          absl::StrCat("grammar is not ALFWorld's 2.1.1 grammar (it lacks ", marker, ")")));
-    }
-  }
+  absl::StatusOr<GrammarVersion> version = DetectGrammar(grammar);
+  if (!version.ok()) return fail(version.status());
+  if (absl::Status s = CheckDomain(game["pddl_domain"].get<std::string>(), *version); !s.ok())
+    return fail(s);
   absl::StatusOr<std::string> task = TaskSentence(grammar);
   if (!task.ok()) return fail(task.status());
   absl::StatusOr<Problem> problem = BuildProblem(game["pddl_problem"].get<std::string>());
   if (!problem.ok()) return fail(problem.status());
   problem->task = *std::move(task);
+  problem->grammar = *version;
   return problem;
 }
 

@@ -77,7 +77,10 @@ struct Entity {
   std::string name;  // ALFWorld's demangled name, e.g. "drawer 3"
 };
 
-enum class GrammarVersion { k2_1_1 };
+// 2.1.1: the files as ALFWorld ships them (the paper's); 2.1.2+: as its patch script makes them
+// ("You arrive at <receptacle>.", "move O to R", a help command).
+enum class GrammarVersion { k2_1_1, k2_1_2 };
+absl::string_view GrammarVersionName(GrammarVersion v);  // "2.1.1", "2.1.2+"
 
 struct Problem {
   // Entities of each kind, sorted by id (the order TextWorld lists facts in).
@@ -90,7 +93,7 @@ struct Problem {
   Formula goal;
   int goal_variables = 0;  // variable slots the goal uses
   std::string task;        // "Your task is to: put a clean mug in coffeemachine."
-  GrammarVersion grammar = GrammarVersion::k2_1_1;
+  GrammarVersion grammar = GrammarVersion::k2_1_1;  // the file's
 };
 
 // Reads and checks a game.tw-pddl file. `path` names it in every error.

@@ -69,6 +69,8 @@ def main(argv):
     p.add_argument("--seeds", default="1,2,3")
     p.add_argument("--random-steps", type=int, default=30)
     p.add_argument("--expert-cap", type=int, default=50)
+    p.add_argument("--data-version", default="2.1.1", choices=["2.1.1", "2.1.3"],
+                   help="2.1.3: the files as ALFWorld's patch script makes them")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     try:
@@ -84,12 +86,12 @@ def main(argv):
     start, steps_total = time.time(), 0
     with open(args.out, "a", encoding="utf-8") as out:
         for n, g in enumerate(chosen):
-            game = AlfworldGame(g.path)
+            game = AlfworldGame(g.path, args.data_version)
             runs = [("expert", 0, args.expert_cap)] + [("random", s, args.random_steps) for s in seeds]
             for policy, seed, cap in runs:
                 steps = play(game, policy, seed, cap)
                 steps_total += len(steps) - 1
-                out.write(json.dumps({"split": args.split, "game": g.name, "task_type": g.task_type,
+                out.write(json.dumps({"split": args.split, "data_version": args.data_version, "game": g.name, "task_type": g.task_type,
                                       "policy": policy, "seed": seed, "steps": steps}) + "\n")
                 out.flush()
             elapsed = time.time() - start

@@ -19,7 +19,7 @@ from games import GameListError, available_splits, list_split
 PROTOCOL_VERSION = 1
 MAX_SESSION_ID = 64
 MAX_COMMAND_BYTES = 512
-DATA_VERSIONS = ("2.1.1",)  # the game files' grammar; 2.1.2+ would need ALFWorld's patch script
+DATA_VERSIONS = ("2.1.1", "2.1.3")  # 2.1.3: played as ALFWorld's patch script makes the files
 NOTHING_HAPPENS = "Nothing happens."
 
 
@@ -182,7 +182,7 @@ class AlfworldEnvService:
             raise invalid(f"items[{i}].options: image_size must be in 32..2048, got {o.image_size}")
         if o.data_version not in DATA_VERSIONS:
             raise invalid(f"items[{i}].options: data_version '{o.data_version}' is not served by the alfworld "
-                          f"backend (its game files are {', '.join(DATA_VERSIONS)})")
+                          "backend (2.1.1: the files as they are; 2.1.3: as ALFWorld's patch script makes them)")
         if o.render:
             raise invalid(f"items[{i}].options.render: the alfworld backend serves text only (THOR's frames are "
                           "not available); set env.render: false")
@@ -215,11 +215,12 @@ class AlfworldEnvService:
         PDDL problem), else loaded. A file the engine cannot read fails the call here, before any
         slot changes."""
         old = session.slots.get(item.slot)
-        if old is not None and old.game.path == game_file.path:
+        version = item.options.data_version
+        if old is not None and old.game.path == game_file.path and old.game.data_version == version:
             return old.game
         try:
             with ENGINE_LOCK:
-                return AlfworldGame(game_file.path)
+                return AlfworldGame(game_file.path, version)
         except GameListError as e:
             raise RequestError(grpc.StatusCode.FAILED_PRECONDITION,
                                f"items[{i}]: game {item.game_index} of {item.split}: {e}") from None

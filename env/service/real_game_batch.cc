@@ -51,10 +51,6 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
     if (absl::Status s = item.options.Validate(); !s.ok()) {
       return absl::InvalidArgumentError(absl::StrCat("items[", i, "].options: ", s.message()));
     }
-    if (item.options.data_version != DataVersion::k2_1_1) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("items[", i, "].options: real game files are data version 2.1.1"));
-    }
     absl::StatusOr<std::vector<alfred::GameFile>> games =
         library_->List(std::string(SplitName(item.split)));
     if (!games.ok())
@@ -80,6 +76,12 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
       }
       slot->problem = *std::move(problem);
     }
+    if (slot->problem->grammar == alfred::GrammarVersion::k2_1_2 &&
+        item.options.data_version == DataVersion::k2_1_1) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("items[", i, "].options: game ", item.game_index, " of ",
+                       SplitName(item.split), " is a 2.1.2+ file; it cannot be played as 2.1.1"));
+    }
     fresh[i] = std::move(slot);
   }
   std::vector<EnvObservation> out;
@@ -89,7 +91,13 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
     Slot& s = *fresh[i];
     // The engine object is kept when the slot replays its game (its tables need no rebuilding).
     const bool same_game = slot != nullptr && slot->problem == s.problem;
-    s.game = same_game ? std::move(slot->game) : std::make_unique<alfred::AlfredGame>(*s.problem);
+    // data_version 2.1.3 plays a 2.1.1 file as ALFWorld's patch script makes it (2.1.2+ grammar).
+    const alfred::GrammarVersion version = s.options.data_version == DataVersion::k2_1_1
+                                               ? alfred::GrammarVersion::k2_1_1
+                                               : alfred::GrammarVersion::k2_1_2;
+    s.game = same_game && slot->game->version() == version
+                 ? std::move(slot->game)
+                 : std::make_unique<alfred::AlfredGame>(*s.problem, version);
     if (s.options.render) {
       s.view = same_game && slot->view ? std::move(slot->view)
                                        : std::make_unique<RealGameView>(*s.problem, s.file.name);
@@ -98,7 +106,7 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
     }
     const std::string& welcome = s.game->Reset();
     s.goal = alfred::GoalOf(s.problem->task);
-    absl::StatusOr<Expert> expert = Expert::Create(welcome, DataVersion::k2_1_1);
+    absl::StatusOr<Expert> expert = Expert::Create(welcome, s.options.data_version);
     if (expert.ok()) s.expert.emplace(*std::move(expert));
     s.done = s.game->won();
     slot = std::move(fresh[i]);

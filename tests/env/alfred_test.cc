@@ -100,7 +100,7 @@ TEST(AlfredProblemTest, RefusesWhatItCannotPlayAndNamesIt) {
   const std::vector<Case> cases = {
       {"{not json", "mini: not valid JSON"},
       {R"({"grammar": "", "pddl_problem": ""})", "lacks the string 'pddl_domain'"},
-      {MiniGame("move {o} to {r}"), "not ALFWorld's 2.1.1 grammar"},
+      {MiniGame("move {o} to {r}"), "neither ALFWorld's 2.1.1 grammar"},
       {MiniGame("put {o} in/on {r}", " (flying Apple_bar_1)"), "unknown predicate 'flying'"},
       {MiniGame("put {o} in/on {r}", " (inReceptacle Cabinet_bar_1 Apple_bar_1)"), "wrong type"},
       {MiniGame("put {o} in/on {r}", " (openable Ghost_bar_1)"), "unknown object 'ghost_bar_1'"},

@@ -126,7 +126,7 @@ class AlfworldServiceTest(unittest.TestCase):
         self.assert_refused(lambda: self.reset("r", [ok(split="valid_unseen")]), I, "unknown split 'valid_unseen'", "has: valid_seen")
         self.assert_refused(lambda: self.reset("r", [ok(game_index=140)]), I, "items[0].game_index 140", "0..139")
         self.assert_refused(lambda: self.reset("r", [ok(options=self.options(render=True))]), I, "items[0].options.render")
-        self.assert_refused(lambda: self.reset("r", [ok(options=self.options(data_version="2.1.3"))]), I, "data_version '2.1.3'")
+        self.assert_refused(lambda: self.reset("r", [ok(options=self.options(data_version="2.1.2"))]), I, "data_version '2.1.2'")
         self.assert_refused(lambda: self.reset("r", [ok(options=self.options(episode_cap=0))]), I, "episode_cap must be in 1..1000")
         self.assert_refused(lambda: self.reset("r", [ok(), ok()]), I, "items[1].slot 0 repeats items[0].slot")
         self.assert_refused(lambda: self.reset("bad id", [ok()]), I, "session_id has a non-printable or space")
