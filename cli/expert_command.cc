@@ -10,6 +10,7 @@
 #include "env/game.h"
 #include "env/renderer.h"
 #include "env/rollout.h"
+#include "env/service/env_source.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::cli {
@@ -116,25 +117,21 @@ std::function<void(const env::RolloutStep&)> RecordSteps(const std::string& out_
 }
 
 // Writes the episode's episode.json and adds its line to the manifest.
-absl::Status WriteEpisode(const ExpertRun& run, int index, const env::Game& game,
+absl::Status WriteEpisode(const ExpertRun& run, int index, const std::string& game_name,
+                          const std::string& task_type, const std::string& goal,
                           const env::EpisodeSummary& summary, const DemoRecording& rec,
                           json* manifest_episodes) {
-  json episode = {{"format", "viper-demo/1"},
-                  {"game", game.name},
-                  {"split", env::SplitName(run.split)},
-                  {"index", index},
-                  {"task_type", env::TaskTypeName(game.task.type)},
-                  {"goal", game.task.goal},
-                  {"won", summary.won},
-                  {"length", summary.steps},
-                  {"steps", rec.steps}};
+  json episode = {
+      {"format", "viper-demo/1"}, {"game", game_name},       {"split", env::SplitName(run.split)},
+      {"index", index},           {"task_type", task_type},  {"goal", goal},
+      {"won", summary.won},       {"length", summary.steps}, {"steps", rec.steps}};
   if (absl::Status s = WriteJson(run.out_dir + "/" + rec.episode_dir + "/episode.json", episode);
       !s.ok()) {
     return s;
   }
   manifest_episodes->push_back({{"dir", rec.episode_dir},
-                                {"game", game.name},
-                                {"task_type", env::TaskTypeName(game.task.type)},
+                                {"game", game_name},
+                                {"task_type", task_type},
                                 {"won", summary.won},
                                 {"length", summary.steps}});
   return absl::OkStatus();
@@ -162,7 +159,71 @@ absl::StatusOr<TaskTallies> PlayGames(const ExpertRun& run, json* manifest_episo
     if (!rec.write_status.ok()) return rec.write_status;
     tally[static_cast<int>(game->task.type)].Add(*summary);
     if (record) {
-      if (absl::Status s = WriteEpisode(run, i, *game, *summary, rec, manifest_episodes); !s.ok()) {
+      if (absl::Status s =
+              WriteEpisode(run, i, game->name, std::string(env::TaskTypeName(game->task.type)),
+                           game->task.goal, *summary, rec, manifest_episodes);
+          !s.ok()) {
+        return s;
+      }
+    }
+  }
+  return tally;
+}
+
+// The same from any env source (real game files, an EnvService): the env's own expert
+// (expert_action) plays, and frames come from the source when it renders.
+absl::StatusOr<TaskTallies> PlaySourceGames(const ExpertRun& run, env::BatchedEnv& envs,
+                                            const std::vector<env::GameInfo>& games,
+                                            json* manifest_episodes) {
+  const bool record = !run.out_dir.empty();
+  env::EnvOptions eo = run.options;
+  eo.render = record && eo.render;
+  TaskTallies tally{};
+  for (int i = 0; i < run.games; ++i) {
+    absl::StatusOr<std::vector<env::EnvObservation>> obs = envs.Reset({{0, run.split, i, eo}});
+    if (!obs.ok()) return obs.status();
+    DemoRecording rec;
+    rec.episode_dir = absl::StrFormat("%s_%04d", env::SplitName(run.split), i);
+    if (record) std::filesystem::create_directories(run.out_dir + "/" + rec.episode_dir);
+    env::EnvObservation o = (*obs)[0];
+    const std::string goal = o.goal;
+    while (!o.done && !o.expert_action.empty()) {
+      if (record) {
+        const std::string frame_name = absl::StrFormat("frame_%03d.png", o.steps);
+        json step = {{"t", o.steps},
+                     {"observation", o.text},
+                     {"admissible", o.admissible_commands},
+                     {"action", o.expert_action}};
+        if (o.frame.has_value()) {
+          cv::Mat rgb(o.frame->height, o.frame->width, CV_8UC3, o.frame->rgb.data());
+          if (absl::Status s =
+                  env::WritePng(rgb, run.out_dir + "/" + rec.episode_dir + "/" + frame_name);
+              !s.ok()) {
+            return s;
+          }
+          step["frame"] = frame_name;
+          step["description"] = o.frame->description;
+        }
+        rec.steps.push_back(std::move(step));
+      }
+      obs = envs.Step({{0, o.expert_action}});
+      if (!obs.ok()) return obs.status();
+      o = (*obs)[0];
+      if (record) {
+        rec.steps.back()["reward"] = o.reward;
+        rec.steps.back()["done"] = o.done;
+      }
+    }
+    const env::EpisodeSummary summary{o.won, o.steps};
+    env::TaskType type;
+    if (!env::ParseTaskType(o.task_type, &type)) {
+      return absl::DataLossError(absl::StrCat("the env sent task type '", o.task_type, "'"));
+    }
+    tally[static_cast<int>(type)].Add(summary);
+    if (record) {
+      if (absl::Status s = WriteEpisode(run, i, games[i].name, o.task_type, goal, summary, rec,
+                                        manifest_episodes);
+          !s.ok()) {
         return s;
       }
     }
@@ -250,11 +311,27 @@ int Expert(const Args& args) {
   if (!set.ok()) return Fail(set.status());
   auto games = GamesToPlay(p, *set);
   if (!games.ok()) return Fail(games.status());
+  // Real game files or an EnvService: the games and the expert are the source's.
+  std::unique_ptr<env::BatchedEnv> source_envs;
+  std::vector<env::GameInfo> source_games;
+  if (!options->source.data.empty() || options->source.remote()) {
+    absl::StatusOr<std::unique_ptr<env::BatchedEnv>> opened =
+        env::OpenEnvs(options->source, 1, "expert");
+    if (!opened.ok()) return Fail(opened.status());
+    source_envs = *std::move(opened);
+    absl::StatusOr<std::vector<env::GameInfo>> listed =
+        source_envs->ListGames(*split, options->seed);
+    if (!listed.ok()) return Fail(listed.status());
+    source_games = *std::move(listed);
+    const int n = static_cast<int>(source_games.size());
+    *games = p.GetInt("limit") == 0 ? n : std::min<int>(n, p.GetInt("limit"));
+  }
   const ExpertRun run{*options, *split, *set, *games, p.GetString("out")};
   if (absl::Status s = CreateOutDir(run.out_dir); !s.ok()) return Fail(s);
 
   json manifest_episodes = json::array();
-  auto tally = PlayGames(run, &manifest_episodes);
+  auto tally = source_envs ? PlaySourceGames(run, *source_envs, source_games, &manifest_episodes)
+                           : PlayGames(run, &manifest_episodes);
   if (!tally.ok()) return Fail(tally.status());
   const json summary = SummaryJson(run, *tally);
   if (!run.out_dir.empty()) {
