@@ -87,6 +87,10 @@ def main(argv):
     options = service.ServiceOptions(max_sessions=args.max_sessions, max_slots_per_session=args.max_slots,
                                      max_batch_items=args.max_batch_items, auth_token=token)
     servicer = service.AlfworldEnvService(pb, root, options)
+    # Handlers first: a SIGTERM that arrives once the port file exists must reach stop.set().
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, _f: stop.set())
     server = grpc.server(concurrent.futures.ThreadPoolExecutor(max_workers=args.threads))
     pb_grpc.add_EnvServiceServicer_to_server(servicer, server)
     try:
@@ -105,12 +109,14 @@ def main(argv):
         with open(tmp, "w") as f:
             f.write(f"{port}\n")
         os.replace(tmp, args.port_file)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda s, _f: stop.set())
-    stop.wait()
+    while not stop.wait(timeout=1.0):
+        pass
     print("viper env serve: shutting down", flush=True)
     server.stop(grace=5).wait()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # Interpreter teardown with gRPC's and the engine's threads can stall; nothing is left to save.
+    os._exit(0)
 
 
 if __name__ == "__main__":

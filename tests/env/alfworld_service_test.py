@@ -60,7 +60,7 @@ class AlfworldServiceTest(unittest.TestCase):
     @classmethod
     def tearDownClass(cls):
         cls.proc.terminate()
-        cls.proc.wait(timeout=30)
+        cls.proc.communicate(timeout=120)
         shutil.rmtree(cls.tmp, ignore_errors=True)
 
     @classmethod
@@ -143,7 +143,7 @@ class AlfworldServiceTest(unittest.TestCase):
                                 grpc.StatusCode.FAILED_PRECONDITION, "game.tw-pddl is not valid JSON")
         finally:
             proc.terminate()
-            proc.wait(timeout=30)
+            proc.communicate(timeout=120)
         missing = subprocess.run([VIPER, "env", "serve", "--backend", "alfworld", "--data",
                                   os.path.join(self.tmp, "nowhere"), "--port", "0"],
                                  capture_output=True, text=True, timeout=120)
@@ -213,6 +213,21 @@ class BothBackendsTest(unittest.TestCase):
             tables.append(json.loads(out.stdout))
         self.assertEqual(tables[0]["rows"]["random"], tables[1]["rows"]["random"])
         self.assertEqual(tables[0]["rows"]["random"]["episodes"], 12)
+
+    def test_demonstrations_and_frames_of_real_games(self):
+        """The built-in engine's reading of real files writes demonstrations with rendered frames."""
+        out = os.path.join(self.tmp, "demos")
+        run = subprocess.run([VIPER, "expert", "--split", "valid_seen", "--env-data", self.tmp, "--limit", "3",
+                              "--out", out, "--json"], capture_output=True, text=True, timeout=300)
+        self.assertEqual(run.returncode, 0, run.stderr[-2000:])
+        manifest = json.load(open(os.path.join(out, "manifest.json")))
+        self.assertEqual(len(manifest["episodes"]), 3)
+        episode = json.load(open(os.path.join(out, manifest["episodes"][0]["dir"], "episode.json")))
+        self.assertTrue(episode["goal"] and episode["steps"])
+        first = episode["steps"][0]
+        self.assertTrue(os.path.getsize(os.path.join(out, manifest["episodes"][0]["dir"], first["frame"])) > 1000)
+        self.assertIn("middle of a", first["description"])  # the room overview before the first move
+        self.assertIn(first["action"], first["admissible"])
 
 
 if __name__ == "__main__":
