@@ -12,6 +12,7 @@
 #include "absl/strings/str_format.h"
 #include "bench/bench_commands.h"
 #include "env/alfred/alfred_game.h"
+#include "env/alfred/transcripts.h"
 #include "env/service/env_source.h"
 #include "nlohmann/json.hpp"
 
@@ -66,33 +67,24 @@ int BenchAlfred(const Args& args) {
   p.AddBool("json", "print JSON");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  std::ifstream in(p.GetString("transcripts"));
-  if (!in)
-    return Fail(absl::NotFoundError(
-        absl::StrCat("cannot open --transcripts ", p.GetString("transcripts"))));
   const std::string data = p.GetString("data");
-  const std::string root =
-      std::filesystem::exists(data + "/json_2.1.1") ? data + "/json_2.1.1" : data;
+  absl::StatusOr<std::vector<env::alfred::TranscriptEpisode>> transcripts =
+      env::alfred::ReadTranscripts(p.GetString("transcripts"), data);
+  if (!transcripts.ok()) return Fail(transcripts.status());
   absl::flat_hash_map<std::string, std::unique_ptr<env::alfred::AlfredGame>> games;
   std::vector<Episode> episodes;
   double parse_seconds = 0;
-  std::string line;
-  while (std::getline(in, line)) {
-    json e = json::parse(line, nullptr, false);
-    if (e.is_discarded() || !e.contains("steps")) continue;
-    const std::string path = absl::StrCat(root, "/", e["split"].get<std::string>(), "/",
-                                          e["game"].get<std::string>(), "/game.tw-pddl");
-    auto& game = games[path];
+  for (const env::alfred::TranscriptEpisode& e : *transcripts) {
+    auto& game = games[e.GameKey()];
     if (game == nullptr) {
       const auto t = Clock::now();
-      absl::StatusOr<env::alfred::Problem> problem = env::alfred::LoadTwPddl(path);
+      absl::StatusOr<env::alfred::Problem> problem = env::alfred::LoadTwPddl(e.game_file);
       if (!problem.ok()) return Fail(problem.status());
-      game = std::make_unique<env::alfred::AlfredGame>(*std::move(problem));
+      game = std::make_unique<env::alfred::AlfredGame>(*std::move(problem), e.version);
       parse_seconds += Seconds(t);
     }
     Episode episode{game.get(), {}};
-    for (size_t t = 1; t < e["steps"].size(); ++t)
-      episode.commands.push_back(e["steps"][t]["command"]);
+    for (size_t t = 1; t < e.steps.size(); ++t) episode.commands.push_back(e.steps[t]["command"]);
     episodes.push_back(std::move(episode));
   }
   if (episodes.empty()) return Fail(absl::InvalidArgumentError("--transcripts holds no episodes"));

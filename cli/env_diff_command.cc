@@ -13,6 +13,7 @@
 #include "absl/strings/str_format.h"
 #include "cli/commands.h"
 #include "env/alfred/alfred_game.h"
+#include "env/alfred/transcripts.h"
 #include "nlohmann/json.hpp"
 
 namespace viper::cli {
@@ -26,21 +27,15 @@ struct DiffCounts {
   json examples = json::array();
 };
 
-std::string GamePath(const std::string& data, const std::string& split, const std::string& game) {
-  const std::string root =
-      std::filesystem::exists(data + "/json_2.1.1") ? data + "/json_2.1.1" : data;
-  return absl::StrCat(root, "/", split, "/", game, "/game.tw-pddl");
-}
-
-void Record(DiffCounts& c, const std::string& kind, const json& episode, int t, const json& want,
-            const std::string& got, bool* differed) {
+void Record(DiffCounts& c, const std::string& kind, const env::alfred::TranscriptEpisode& episode,
+            int t, const json& want, const std::string& got, bool* differed) {
   ++c.by_kind[kind];
   *differed = true;
   if (c.examples.size() < 8) {
     c.examples.push_back({{"kind", kind},
-                          {"game", episode["game"]},
-                          {"policy", episode["policy"]},
-                          {"seed", episode["seed"]},
+                          {"game", episode.game},
+                          {"policy", episode.policy},
+                          {"seed", episode.seed},
                           {"step", t},
                           {"real", want},
                           {"builtin", got}});
@@ -49,8 +44,8 @@ void Record(DiffCounts& c, const std::string& kind, const json& episode, int t, 
 
 // Compares one step's observation; returns false when the episode cannot go on.
 void CompareStep(DiffCounts& c, env::alfred::AlfredGame& game, const std::string& text,
-                 const json& episode, int t, bool* differed) {
-  const json& want = episode["steps"][t];
+                 const env::alfred::TranscriptEpisode& episode, int t, bool* differed) {
+  const json& want = episode.steps[t];
   ++c.steps;
   if (want["text"].get<std::string>() != text)
     Record(c, "text", episode, t, want["text"], text, differed);
@@ -76,45 +71,29 @@ int EnvDiff(const Args& args) {
   p.AddBool("json", "print JSON");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
-  std::ifstream in(p.GetString("transcripts"));
-  if (!in)
-    return Fail(absl::NotFoundError(
-        absl::StrCat("cannot open --transcripts ", p.GetString("transcripts"))));
+  absl::StatusOr<std::vector<env::alfred::TranscriptEpisode>> episodes =
+      env::alfred::ReadTranscripts(p.GetString("transcripts"), p.GetString("data"));
+  if (!episodes.ok()) return Fail(episodes.status());
   DiffCounts c;
   absl::flat_hash_map<std::string, std::unique_ptr<env::alfred::AlfredGame>> games;
-  std::string line;
-  int line_number = 0;
-  while (std::getline(in, line)) {
-    ++line_number;
-    if (line.empty()) continue;
-    json episode = json::parse(line, nullptr, false);
-    if (episode.is_discarded() || !episode.contains("steps") || !episode["steps"].is_array() ||
-        episode["steps"].empty()) {
-      return Fail(absl::InvalidArgumentError(
-          absl::StrCat(p.GetString("transcripts"), ":", line_number, ": not a transcript line")));
-    }
+  for (const env::alfred::TranscriptEpisode& episode : *episodes) {
     ++c.episodes;
-    const std::string path = GamePath(p.GetString("data"), episode["split"], episode["game"]);
-    const std::string key = path + "@" + episode.value("data_version", "2.1.1");
-    auto& game = games[key];
+    auto& game = games[episode.GameKey()];
     bool differed = false;
     if (game == nullptr) {
-      absl::StatusOr<env::alfred::Problem> problem = env::alfred::LoadTwPddl(path);
+      absl::StatusOr<env::alfred::Problem> problem = env::alfred::LoadTwPddl(episode.game_file);
       if (!problem.ok()) {
         Record(c, "load", episode, 0, "loaded", std::string(problem.status().message()), &differed);
         ++c.episodes_differing;
-        games.erase(key);
+        games.erase(episode.GameKey());
         continue;
       }
       // Transcripts of patched (2.1.3) play name their version; the file itself is 2.1.1.
-      const env::alfred::GrammarVersion version = episode.value("data_version", "2.1.1") == "2.1.1"
-                                                      ? env::alfred::GrammarVersion::k2_1_1
-                                                      : env::alfred::GrammarVersion::k2_1_2;
-      game = std::make_unique<env::alfred::AlfredGame>(*std::move(problem), version);
+      game = std::make_unique<env::alfred::AlfredGame>(*std::move(problem), episode.version);
     }
     CompareStep(c, *game, game->Reset(), episode, 0, &differed);
-    for (size_t t = 1; t < episode["steps"].size(); ++t) {
-      const std::string& text = game->Step(episode["steps"][t]["command"].get<std::string>());
+    for (size_t t = 1; t < episode.steps.size(); ++t) {
+      const std::string& text = game->Step(episode.steps[t]["command"].get<std::string>());
       CompareStep(c, *game, text, episode, static_cast<int>(t), &differed);
     }
     c.episodes_differing += differed;
