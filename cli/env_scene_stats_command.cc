@@ -13,6 +13,7 @@
 #include "absl/strings/str_format.h"
 #include "cli/commands.h"
 #include "common/file_io.h"
+#include "env/alfred/game_library.h"
 #include "env/alfred/problem.h"
 #include "env/catalog.h"
 #include "env/game.h"
@@ -92,38 +93,6 @@ absl::Status BuiltinSamples(env::Split split, const env::EnvOptions& options, in
   return absl::OkStatus();
 }
 
-// ALFWorld's loader rules (see env/alfworld/games.py): traj_data.json beside, no movable/Sliced
-// trials, solvable: true. Sorted by path.
-absl::StatusOr<std::vector<std::string>> RealGameFiles(const std::string& data,
-                                                       const std::string& split) {
-  const std::string root =
-      std::filesystem::exists(data + "/json_2.1.1") ? data + "/json_2.1.1" : data;
-  const std::filesystem::path dir = std::filesystem::path(root) / split;
-  std::error_code ec;
-  if (!std::filesystem::is_directory(dir, ec)) {
-    return absl::NotFoundError(absl::StrCat("no split folder ", dir.string()));
-  }
-  std::vector<std::string> files;
-  for (auto it = std::filesystem::recursive_directory_iterator(dir, ec);
-       it != std::filesystem::end(it); it.increment(ec)) {
-    if (ec)
-      return absl::DataLossError(absl::StrCat("cannot list ", dir.string(), ": ", ec.message()));
-    const std::filesystem::path trial = it->path();
-    if (!std::filesystem::exists(trial / "traj_data.json") ||
-        !std::filesystem::exists(trial / "game.tw-pddl"))
-      continue;
-    if (absl::StrContains(trial.string(), "movable") || absl::StrContains(trial.string(), "Sliced"))
-      continue;
-    absl::StatusOr<std::string> text = ReadTextFile((trial / "game.tw-pddl").string());
-    if (!text.ok()) return text.status();
-    json game = json::parse(*text, nullptr, false);
-    if (game.is_discarded() || !game.is_object() || !game.value("solvable", false)) continue;
-    files.push_back((trial / "game.tw-pddl").string());
-  }
-  std::sort(files.begin(), files.end());
-  return files;
-}
-
 // The real expert's lengths of won episodes, from transcripts (policy "expert").
 absl::Status RealExpertLengths(const std::string& transcripts, SceneSamples* s) {
   if (transcripts.empty()) return absl::OkStatus();
@@ -140,12 +109,19 @@ absl::Status RealExpertLengths(const std::string& transcripts, SceneSamples* s) 
 
 absl::Status RealSamples(const std::string& data, const std::string& split, int limit,
                          SceneSamples* s) {
-  absl::StatusOr<std::vector<std::string>> files = RealGameFiles(data, split);
-  if (!files.ok()) return files.status();
-  if (limit > 0 && static_cast<int>(files->size()) > limit) files->resize(limit);
+  // The games as both engines list them (ALFWorld's loader rules, path order).
+  absl::StatusOr<std::shared_ptr<env::alfred::GameLibrary>> library =
+      env::alfred::GameLibrary::Open(data);
+  if (!library.ok()) return library.status();
+  absl::StatusOr<std::shared_ptr<const std::vector<env::alfred::GameFile>>> listed =
+      (*library)->List(split);
+  if (!listed.ok()) return listed.status();
+  std::vector<std::string> files;
+  for (const env::alfred::GameFile& g : **listed) files.push_back(g.path);
+  if (limit > 0 && static_cast<int>(files.size()) > limit) files.resize(limit);
   using env::alfred::Kind;
   using env::alfred::Pred;
-  for (const std::string& path : *files) {
+  for (const std::string& path : files) {
     absl::StatusOr<env::alfred::Problem> p = env::alfred::LoadTwPddl(path);
     if (!p.ok()) return p.status();
     ++s->scenes;

@@ -91,7 +91,8 @@ absl::StatusOr<std::vector<GameFile>> GameLibrary::Scan(const std::string& folde
   return games;
 }
 
-absl::StatusOr<std::vector<GameFile>> GameLibrary::List(const std::string& split) {
+absl::StatusOr<std::shared_ptr<const std::vector<GameFile>>> GameLibrary::List(
+    const std::string& split) {
   {
     absl::MutexLock lock(&mu_);
     if (auto it = listings_.find(split); it != listings_.end()) return it->second;
@@ -116,8 +117,9 @@ absl::StatusOr<std::vector<GameFile>> GameLibrary::List(const std::string& split
   }
   absl::StatusOr<std::vector<GameFile>> games = Scan(folder);
   if (!games.ok()) return games.status();
+  auto shared = std::make_shared<const std::vector<GameFile>>(*std::move(games));
   absl::MutexLock lock(&mu_);
-  return listings_.emplace(split, *std::move(games)).first->second;
+  return listings_.emplace(split, std::move(shared)).first->second;
 }
 
 absl::StatusOr<std::shared_ptr<const Problem>> GameLibrary::Load(const GameFile& game) {

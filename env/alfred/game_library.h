@@ -31,7 +31,9 @@ class GameLibrary {
   const std::string& root() const { return root_; }
   // The games of a split folder. "train" falls back to "valid_train" (the 200-game train sample
   // shipped beside the repository) when there is no train folder.
-  absl::StatusOr<std::vector<GameFile>> List(const std::string& split) ABSL_LOCKS_EXCLUDED(mu_);
+  // Shared and immutable: resets look a game up here every episode.
+  absl::StatusOr<std::shared_ptr<const std::vector<GameFile>>> List(const std::string& split)
+      ABSL_LOCKS_EXCLUDED(mu_);
   absl::StatusOr<std::shared_ptr<const Problem>> Load(const GameFile& game)
       ABSL_LOCKS_EXCLUDED(mu_);
 
@@ -41,7 +43,8 @@ class GameLibrary {
 
   const std::string root_;
   absl::Mutex mu_;
-  absl::flat_hash_map<std::string, std::vector<GameFile>> listings_ ABSL_GUARDED_BY(mu_);
+  absl::flat_hash_map<std::string, std::shared_ptr<const std::vector<GameFile>>> listings_
+      ABSL_GUARDED_BY(mu_);
   absl::flat_hash_map<std::string, std::shared_ptr<const Problem>> problems_ ABSL_GUARDED_BY(mu_);
 };
 

@@ -32,12 +32,12 @@ RealGameBatch::RealGameBatch(std::shared_ptr<alfred::GameLibrary> library, int m
     : library_(std::move(library)), max_slots_(max_slots) {}
 
 absl::StatusOr<std::vector<GameInfo>> RealGameBatch::ListGames(Split split, uint64_t) {
-  absl::StatusOr<std::vector<alfred::GameFile>> games =
+  absl::StatusOr<std::shared_ptr<const std::vector<alfred::GameFile>>> games =
       library_->List(std::string(SplitName(split)));
   if (!games.ok()) return games.status();
   std::vector<GameInfo> out;
-  out.reserve(games->size());
-  for (const alfred::GameFile& g : *games) out.push_back({g.name, g.task_type});
+  out.reserve((*games)->size());
+  for (const alfred::GameFile& g : **games) out.push_back({g.name, g.task_type});
   return out;
 }
 
@@ -51,18 +51,18 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
     if (absl::Status s = item.options.Validate(); !s.ok()) {
       return absl::InvalidArgumentError(absl::StrCat("items[", i, "].options: ", s.message()));
     }
-    absl::StatusOr<std::vector<alfred::GameFile>> games =
+    absl::StatusOr<std::shared_ptr<const std::vector<alfred::GameFile>>> games =
         library_->List(std::string(SplitName(item.split)));
     if (!games.ok())
       return absl::InvalidArgumentError(
           absl::StrCat("items[", i, "].split: ", games.status().message()));
-    if (item.game_index < 0 || item.game_index >= static_cast<int>(games->size())) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("items[", i, "].game_index ", item.game_index, " is out of range for split ",
-                       SplitName(item.split), " (0..", static_cast<int>(games->size()) - 1, ")"));
+    if (item.game_index < 0 || item.game_index >= static_cast<int>((*games)->size())) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "items[", i, "].game_index ", item.game_index, " is out of range for split ",
+          SplitName(item.split), " (0..", static_cast<int>((*games)->size()) - 1, ")"));
     }
     auto slot = std::make_unique<Slot>();
-    slot->file = (*games)[item.game_index];
+    slot->file = (**games)[item.game_index];
     slot->options = item.options;
     const auto old = slots_.find(item.slot);
     if (old != slots_.end() && old->second->file.path == slot->file.path) {
