@@ -43,61 +43,47 @@ install_debian_packages() {
   $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
 }
 
-# Prints the shared venv's path for these pins and this Python.
-venv_path() {
-  local python="$1" key
-  key=$( { cat requirements.txt; "$python" -c 'import sys; print(sys.version)'; } | sha256sum | cut -c1-16)
-  echo "${VIPER_VENV_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/viper-rl}/venv-$key"
-}
-
-install_venv() {
-  local python="${PYTHON:-python3}"
+# ensure_venv NAME REQUIREMENTS LINK NOTE IMPORTS: the venv for these pins and this Python, shared
+# as ${cache}/NAME-<key> (key: sha of the pins + Python version), created when missing and linked
+# as ./LINK. One installer at a time per cache (clones on one machine may run CI side by side); a
+# venv counts only once its marker is written, so an interrupted install is redone, not used.
+ensure_venv() {
+  local name="$1" requirements="$2" link="$3" note="$4" imports="$5"
+  local python="${PYTHON:-python3}" key venv
   command -v "$python" >/dev/null || { echo "install_deps: no $python on PATH" >&2; exit 1; }
-  local venv
-  venv="$(venv_path "$python")"
+  key=$( { cat "$requirements"; "$python" -c 'import sys; print(sys.version)'; } | sha256sum | cut -c1-16)
+  venv="${VIPER_VENV_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/viper-rl}/$name-$key"
   mkdir -p "$(dirname "$venv")"
-  # One installer at a time per cache (clones on one machine may run CI side by side); a venv
-  # counts only once its marker is written, so an interrupted install is redone, not used.
   exec 9>"$venv.lock"
   flock 9
   if [ ! -f "$venv/.viper-complete" ]; then
-    echo "install_deps: creating $venv from requirements.txt (torch is ~4 GB with its CUDA libraries)"
+    echo "install_deps: creating $venv from $requirements ($note)"
     rm -rf "$venv"
     "$python" -m venv "$venv"
     "$venv/bin/python" -m pip install -q --upgrade pip
-    "$venv/bin/python" -m pip install -q -r requirements.txt
-    "$venv/bin/python" -c 'import torch, transformers, peft, captum, tokenizers, sentencepiece'
-    cp requirements.txt "$venv/.viper-complete"
+    "$venv/bin/python" -m pip install -q -r "$requirements"
+    # `import alfworld` creates $ALFWORLD_DATA when missing: give it a scratch folder.
+    ALFWORLD_DATA="$(mktemp -d)" "$venv/bin/python" -c "$imports"
+    cp "$requirements" "$venv/.viper-complete"
   else
-    echo "install_deps: venv for these pins present: $venv"
+    echo "install_deps: venv for $requirements present: $venv"
   fi
   flock -u 9
-  ln -sfn "$venv" .venv
+  ln -sfn "$venv" "$link"
+}
+
+install_venv() {
+  ensure_venv venv requirements.txt .venv "torch is ~4 GB with its CUDA libraries" \
+    'import torch, transformers, peft, captum, tokenizers, sentencepiece'
 }
 
 # ALFWorld's own engine (alfworld, textworld, fast-downward-textworld from PyPI) in a venv of its
 # own: its pins (numpy, spacy, ...) are not the reference venv's, and only the alfworld env backend
-# runs it. Keyed and shared like the main venv; linked as ./.venv-alfworld.
+# runs it.
 install_alfworld_venv() {
-  local python="${PYTHON:-python3}" key venv
-  key=$( { cat env/alfworld/requirements.txt; "$python" -c 'import sys; print(sys.version)'; } | sha256sum | cut -c1-16)
-  venv="${VIPER_VENV_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/viper-rl}/venv-alfworld-$key"
-  mkdir -p "$(dirname "$venv")"
-  exec 8>"$venv.lock"
-  flock 8
-  if [ ! -f "$venv/.viper-complete" ]; then
-    echo "install_deps: creating $venv (ALFWorld's engine; jericho and fast-downward build from source, ~2 min)"
-    rm -rf "$venv"
-    "$python" -m venv "$venv"
-    "$venv/bin/python" -m pip install -q --upgrade pip
-    "$venv/bin/python" -m pip install -q -r env/alfworld/requirements.txt
-    ALFWORLD_DATA="$(mktemp -d)" "$venv/bin/python" -c 'import textworld, fast_downward, alfworld.agents.environment.alfred_tw_env, grpc, grpc_tools'
-    cp env/alfworld/requirements.txt "$venv/.viper-complete"
-  else
-    echo "install_deps: ALFWorld engine venv present: $venv"
-  fi
-  flock -u 8
-  ln -sfn "$venv" .venv-alfworld
+  ensure_venv venv-alfworld env/alfworld/requirements.txt .venv-alfworld \
+    "ALFWorld's engine; jericho and fast-downward build from source, ~2 min" \
+    'import textworld, fast_downward, alfworld.agents.environment.alfred_tw_env, grpc, grpc_tools'
 }
 
 if [ "${1:-}" != "--venv-only" ]; then

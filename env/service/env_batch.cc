@@ -14,6 +14,13 @@ std::string ItemField(size_t i, absl::string_view field) {
   return absl::StrCat("items[", i, "].", field);
 }
 
+bool SameOptions(const EnvOptions& a, const EnvOptions& b) {
+  return a.episode_cap == b.episode_cap && a.image_size == b.image_size &&
+         a.data_version == b.data_version && a.seed == b.seed && a.render == b.render;
+}
+
+}  // namespace
+
 absl::Status CheckSlot(int slot, int max_slots, size_t i, absl::flat_hash_map<int, size_t>* seen) {
   if (slot < 0 || slot >= max_slots) {
     return absl::InvalidArgumentError(
@@ -26,13 +33,6 @@ absl::Status CheckSlot(int slot, int max_slots, size_t i, absl::flat_hash_map<in
   }
   return absl::OkStatus();
 }
-
-bool SameOptions(const EnvOptions& a, const EnvOptions& b) {
-  return a.episode_cap == b.episode_cap && a.image_size == b.image_size &&
-         a.data_version == b.data_version && a.seed == b.seed && a.render == b.render;
-}
-
-}  // namespace
 
 absl::Status ValidateCommand(absl::string_view command, absl::string_view field) {
   if (command.size() > kMaxCommandBytes) {
@@ -163,7 +163,8 @@ absl::StatusOr<std::vector<EnvObservation>> LocalEnvBatch::Step(
   out.reserve(items.size());
   for (size_t i = 0; i < items.size(); ++i) {
     const StepResult r = targets[i]->env.Step(items[i].command);
-    if (targets[i]->expert.has_value()) targets[i]->expert->Observe(items[i].command, *r.observation);
+    if (targets[i]->expert.has_value())
+      targets[i]->expert->Observe(items[i].command, *r.observation);
     out.push_back(Observe(items[i].slot, *targets[i], *r.observation, r.reward, r.admissible));
   }
   return out;

@@ -74,6 +74,10 @@ class LocalEnvBatch final : public BatchedEnv {
   absl::flat_hash_map<int, std::unique_ptr<Slot>> slots_;
 };
 
+// Checks items[i].slot: in 0..max_slots-1 and not named by an earlier item (`seen` maps slots to
+// the items that named them). Errors name the items, e.g. "items[2].slot 3 repeats items[0].slot".
+absl::Status CheckSlot(int slot, int max_slots, size_t i, absl::flat_hash_map<int, size_t>* seen);
+
 // Checks that a command is at most kMaxCommandBytes and has no control characters; `field`
 // names it in the message.
 absl::Status ValidateCommand(absl::string_view command, absl::string_view field);

@@ -13,15 +13,7 @@ template <typename Item>
 absl::Status CheckSlots(const std::vector<Item>& items, int max_slots) {
   absl::flat_hash_map<int, size_t> seen;
   for (size_t i = 0; i < items.size(); ++i) {
-    if (items[i].slot < 0 || items[i].slot >= max_slots) {
-      return absl::InvalidArgumentError(absl::StrCat("items[", i, "].slot ", items[i].slot,
-                                                     " is out of range (0..", max_slots - 1, ")"));
-    }
-    const auto [it, inserted] = seen.emplace(items[i].slot, i);
-    if (!inserted) {
-      return absl::InvalidArgumentError(absl::StrCat("items[", i, "].slot ", items[i].slot,
-                                                     " repeats items[", it->second, "].slot"));
-    }
+    if (absl::Status s = CheckSlot(items[i].slot, max_slots, i, &seen); !s.ok()) return s;
   }
   return absl::OkStatus();
 }
