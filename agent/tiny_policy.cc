@@ -12,6 +12,8 @@
 #include "env/household_env.h"
 #include "env/renderer.h"
 #include "env/rollout.h"
+#include "env/service/game_source.h"
+#include "env/service/real_game_batch.h"
 #include "models/formats/hf_config.h"
 #include "models/lm/llama.h"
 #include "models/tokenizers/wordlevel_builder.h"
@@ -39,6 +41,37 @@ std::vector<std::string> WordPieces(absl::string_view text) {
   }
   return out;
 }
+
+namespace {
+// The texts the built-in games speak as env/alfred plays them (ALFWorld's 2.1.1 and 2.1.2+
+// grammars): the expert's episode and a few random commands of each game.
+template <typename Add>
+void AddAlfredTexts(int games, const env::EnvOptions& base, Rng& rng, const Add& add) {
+  env::RealGameBatch batch(std::make_shared<env::GeneratedGames>(), 1);
+  absl::StatusOr<std::vector<env::GameInfo>> listing = batch.ListGames(env::Split::kTrain, base.seed);
+  if (!listing.ok()) return;
+  for (int g = 0; g < std::min<int>(games, listing->size()); ++g) {
+    env::EnvResetItem item;
+    item.split = env::Split::kTrain;
+    item.game_index = g;
+    item.options = base;
+    item.options.render = false;
+    item.options.data_version = g % 2 == 0 ? env::DataVersion::k2_1_1 : env::DataVersion::k2_1_3;
+    auto obs = batch.Reset({item});
+    for (int k = 0; obs.ok() && k < 40; ++k) {
+      const env::EnvObservation& o = obs->front();
+      add(o.text);
+      add(o.goal);
+      for (const auto& c : o.admissible_commands) add(c);
+      if (o.done || o.admissible_commands.empty()) break;
+      const std::string command = k >= 4 && !o.expert_action.empty()
+                                      ? o.expert_action
+                                      : o.admissible_commands[rng.Uniform(o.admissible_commands.size())];
+      obs = batch.Step({{0, command}});
+    }
+  }
+}
+}  // namespace
 
 std::vector<std::string> HouseholdVocabulary(int games) {
   std::set<std::string> words;
@@ -74,6 +107,7 @@ std::vector<std::string> HouseholdVocabulary(int games) {
       }
     }
   }
+  AddAlfredTexts(games, options, rng, add);
   return std::vector<std::string>(words.begin(), words.end());
 }
 

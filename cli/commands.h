@@ -13,6 +13,7 @@ int EnvStats(const Args& args);
 int EnvPlay(const Args& args);
 int EnvServe(const Args& args);
 int EnvDiff(const Args& args);
+int EnvExport(const Args& args);
 int EnvSceneStats(const Args& args);
 int EnvContactSheet(const Args& args);
 int Expert(const Args& args);

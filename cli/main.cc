@@ -23,6 +23,7 @@ const std::vector<Subcommand>& Subcommands() {
       {{"env", "play"}, "play a game interactively, saving each frame as PNG", EnvPlay},
       {{"env", "serve"}, "serve environments over gRPC (EnvService)", EnvServe},
       {{"env", "diff"}, "replay ALFWorld engine transcripts through the built-in engine; count differences", EnvDiff},
+      {{"env", "export"}, "write built-in generator games as ALFWorld game files", EnvExport},
       {{"env", "scene-stats"}, "scene statistics of the built-in generator or of real ALFWorld game files", EnvSceneStats},
       {{"env", "contact-sheet"}, "write a contact sheet of rendered frames", EnvContactSheet},
       {{"expert"}, "play the rule-based expert; optionally write demonstrations", Expert},

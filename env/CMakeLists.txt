@@ -20,4 +20,5 @@ target_link_libraries(viper_env PUBLIC viper_common opencv_core opencv_imgproc o
 target_include_directories(viper_env PUBLIC ${OpenCV_INCLUDE_DIRS})
 
 add_subdirectory(alfred)
+add_subdirectory(generated)
 add_subdirectory(service)

@@ -5,6 +5,7 @@
 // cached.
 #pragma once
 
+#include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
@@ -21,6 +22,10 @@ struct GameFile {
   std::string name;       // "<task-dir>/<trial>", relative to the split folder
   std::string path;       // .../game.tw-pddl
   std::string task_type;  // traj_data.json's task_type
+  // Games of the built-in generator (no file; `path` is then a key "generated:<seed>/<split>/<i>").
+  int index = -1;
+  uint64_t seed = 0;
+  std::string split;
 };
 
 class GameLibrary {

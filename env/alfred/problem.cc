@@ -430,6 +430,18 @@ absl::StatusOr<Problem> ParseTwPddl(absl::string_view json_text, absl::string_vi
   return problem;
 }
 
+absl::StatusOr<Problem> ParsePddlProblem(const std::string& problem_text, std::string task,
+                                         GrammarVersion grammar, absl::string_view source) {
+  absl::StatusOr<Problem> problem = BuildProblem(problem_text);
+  if (!problem.ok()) {
+    return absl::Status(problem.status().code(),
+                        absl::StrCat(source, ": ", problem.status().message()));
+  }
+  problem->task = std::move(task);
+  problem->grammar = grammar;
+  return problem;
+}
+
 absl::StatusOr<Problem> LoadTwPddl(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) return absl::NotFoundError(absl::StrCat("cannot open ", path));

@@ -101,6 +101,11 @@ absl::StatusOr<Problem> LoadTwPddl(const std::string& path);
 // The same from the file's JSON text.
 absl::StatusOr<Problem> ParseTwPddl(absl::string_view json_text, absl::string_view source);
 
+// A PDDL problem of the alfred domain on its own, for games made in-process (env/generated):
+// `task` is the sentence the grammar's task rule would hold. `source` names it in errors.
+absl::StatusOr<Problem> ParsePddlProblem(const std::string& problem_text, std::string task,
+                                         GrammarVersion grammar, absl::string_view source);
+
 // ALFWorld's Demangler: the name is the id's text before the first "_bar_" (+ "basin" when the id
 // contains it); instances of a name are numbered n..1 in ascending id order. Ids without "_bar_"
 // keep their whole text and a trailing space.

@@ -1,7 +1,7 @@
 """Plays games through ALFWorld's own engine and writes what it said at every step, for the
 differential test of the built-in engine (`viper env diff`).
 
-    record_transcripts.py --data DIR --split S [--games N|all] [--tasks-sample K]
+    record_transcripts.py --data DIR --split S [--skip N] [--games N|all] [--tasks-sample K]
                           [--seeds 1,2,3] [--random-steps 30] [--expert-cap 50] --out F.jsonl
 
 One JSON line per episode: {"game", "policy" ("expert" or "random"), "seed", "steps": [...]}
@@ -65,6 +65,8 @@ def main(argv):
     p.add_argument("--data", required=True)
     p.add_argument("--split", required=True)
     p.add_argument("--games", default="all", help="first N games, or all")
+    p.add_argument("--skip", type=int, default=0,
+                   help="leave out the first N games (to continue a recording)")
     p.add_argument("--tasks-sample", type=int, default=0, help="instead: the first K games of each task type")
     p.add_argument("--seeds", default="1,2,3")
     p.add_argument("--random-steps", type=int, default=30)
@@ -82,7 +84,10 @@ def main(argv):
         print("record_transcripts: --games must be a number or all", file=sys.stderr)
         return 2
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    chosen = pick_games(games, args.games, args.tasks_sample)
+    if args.skip < 0:
+        print("record_transcripts: --skip must be >= 0", file=sys.stderr)
+        return 2
+    chosen = pick_games(games[args.skip:], args.games, args.tasks_sample)
     start, steps_total = time.time(), 0
     with open(args.out, "a", encoding="utf-8") as out:
         for n, g in enumerate(chosen):

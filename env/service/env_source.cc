@@ -160,11 +160,15 @@ absl::StatusOr<std::unique_ptr<BatchedEnv>> OpenEnvs(const EnvSource& source, in
                                                      const std::string& session_id) {
   if (absl::Status s = source.Validate(); !s.ok()) return s;
   if (!source.remote()) {
-    if (source.data.empty()) return std::make_unique<LocalEnvBatch>(std::max(1, max_slots));
+    if (source.data.empty()) {
+      return std::make_unique<RealGameBatch>(std::make_shared<GeneratedGames>(),
+                                             std::max(1, max_slots));
+    }
     absl::StatusOr<std::shared_ptr<alfred::GameLibrary>> library =
         alfred::GameLibrary::Open(source.data);
     if (!library.ok()) return library.status();
-    return std::make_unique<RealGameBatch>(*std::move(library), std::max(1, max_slots));
+    return std::make_unique<RealGameBatch>(std::make_shared<FileGames>(*std::move(library)),
+                                           std::max(1, max_slots));
   }
   std::unique_ptr<AlfworldServiceProcess> process;
   std::string address = source.address;

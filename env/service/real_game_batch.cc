@@ -20,12 +20,12 @@ absl::Status CheckSlots(const std::vector<Item>& items, int max_slots) {
 
 }  // namespace
 
-RealGameBatch::RealGameBatch(std::shared_ptr<alfred::GameLibrary> library, int max_slots)
-    : library_(std::move(library)), max_slots_(max_slots) {}
+RealGameBatch::RealGameBatch(std::shared_ptr<GameSource> games, int max_slots)
+    : games_(std::move(games)), max_slots_(max_slots) {}
 
-absl::StatusOr<std::vector<GameInfo>> RealGameBatch::ListGames(Split split, uint64_t) {
+absl::StatusOr<std::vector<GameInfo>> RealGameBatch::ListGames(Split split, uint64_t seed) {
   absl::StatusOr<std::shared_ptr<const std::vector<alfred::GameFile>>> games =
-      library_->List(std::string(SplitName(split)));
+      games_->List(std::string(SplitName(split)), seed);
   if (!games.ok()) return games.status();
   std::vector<GameInfo> out;
   out.reserve((*games)->size());
@@ -44,7 +44,7 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
       return absl::InvalidArgumentError(absl::StrCat("items[", i, "].options: ", s.message()));
     }
     absl::StatusOr<std::shared_ptr<const std::vector<alfred::GameFile>>> games =
-        library_->List(std::string(SplitName(item.split)));
+        games_->List(std::string(SplitName(item.split)), item.options.seed);
     if (!games.ok())
       return absl::InvalidArgumentError(
           absl::StrCat("items[", i, "].split: ", games.status().message()));
@@ -60,13 +60,24 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
     if (old != slots_.end() && old->second->file.path == slot->file.path) {
       slot->problem = old->second->problem;
     } else {
-      absl::StatusOr<std::shared_ptr<const alfred::Problem>> problem = library_->Load(slot->file);
+      absl::StatusOr<std::shared_ptr<const alfred::Problem>> problem = games_->Load(slot->file);
       if (!problem.ok()) {
         return absl::FailedPreconditionError(absl::StrCat("items[", i, "]: game ", item.game_index,
                                                           " of ", SplitName(item.split), ": ",
                                                           problem.status().message()));
       }
       slot->problem = *std::move(problem);
+    }
+    const bool view_reusable = old != slots_.end() && old->second->problem == slot->problem &&
+                               old->second->view != nullptr;
+    if (item.options.render && !view_reusable) {
+      absl::StatusOr<std::unique_ptr<RealGameView>> view = games_->View(slot->file, *slot->problem);
+      if (!view.ok()) {
+        return absl::FailedPreconditionError(absl::StrCat("items[", i, "]: game ", item.game_index,
+                                                          " of ", SplitName(item.split), ": ",
+                                                          view.status().message()));
+      }
+      slot->view = *std::move(view);
     }
     if (slot->problem->grammar == alfred::GrammarVersion::k2_1_2 &&
         item.options.data_version == DataVersion::k2_1_1) {
@@ -91,8 +102,7 @@ absl::StatusOr<std::vector<EnvObservation>> RealGameBatch::Reset(
                  ? std::move(slot->game)
                  : std::make_unique<alfred::AlfredGame>(*s.problem, version);
     if (s.options.render) {
-      s.view = same_game && slot->view ? std::move(slot->view)
-                                       : std::make_unique<RealGameView>(*s.problem, s.file.name);
+      if (s.view == nullptr) s.view = std::move(slot->view);  // made above when not reusable
       s.shown = std::make_unique<HouseholdEnv>(s.options);
       s.renderer = std::make_unique<Renderer>(s.options.image_size);
     }

@@ -1,6 +1,8 @@
-// Real ALFWorld games (an ALFWorld data folder) played in this process by the built-in engine's
-// reading of them (env/alfred), behind the batched Reset/Step API: the same texts, admissible
-// commands and wins as ALFWorld's own engine (alfworld_diff_test), thousands of times faster.
+// ALFWorld games played in this process by the built-in engine (env/alfred), behind the batched
+// Reset/Step API: real game files (an ALFWorld data folder) or the built-in generator's games
+// written as the same PDDL problems. On both it gives the same texts, admissible commands and
+// wins as ALFWorld's own engine (alfworld_diff_test, alfworld_export_diff_test), thousands of
+// times faster.
 // expert_action is the rule-based expert following the episode's text. Frames come from the
 // project's renderer drawing the engine's state (RealGameView): they stand in for THOR's.
 #pragma once
@@ -16,6 +18,7 @@
 #include "env/expert.h"
 #include "env/household_env.h"
 #include "env/renderer.h"
+#include "env/service/game_source.h"
 #include "env/service/real_game_view.h"
 
 namespace viper::env {
@@ -23,7 +26,7 @@ namespace viper::env {
 // Not thread-safe: callers serialise calls.
 class RealGameBatch final : public BatchedEnv {
  public:
-  RealGameBatch(std::shared_ptr<alfred::GameLibrary> library, int max_slots);
+  RealGameBatch(std::shared_ptr<GameSource> games, int max_slots);
 
   absl::StatusOr<std::vector<EnvObservation>> Reset(
       const std::vector<EnvResetItem>& items) override;
@@ -48,7 +51,7 @@ class RealGameBatch final : public BatchedEnv {
   EnvObservation Observe(int slot, Slot& s, const std::string& text, double reward,
                          bool admissible);
 
-  std::shared_ptr<alfred::GameLibrary> library_;
+  std::shared_ptr<GameSource> games_;
   int max_slots_;
   absl::flat_hash_map<int, std::unique_ptr<Slot>> slots_;
 };

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <functional>
 
+#include "absl/container/flat_hash_map.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "env/catalog.h"
@@ -87,6 +88,26 @@ RealGameView::RealGameView(const alfred::Problem& problem, const std::string& sc
   game_.name = scene_name;
   game_.plan = plan_.get();
   game_.task.goal = problem.task;
+}
+
+RealGameView::RealGameView(const alfred::Problem& problem, const Game& generated)
+    : plan_(std::make_unique<FloorPlan>(*generated.plan)), game_(generated) {
+  game_.plan = plan_.get();
+  absl::flat_hash_map<std::string, int> receptacle_named, object_named, lamp_named;
+  for (size_t i = 0; i < plan_->receptacles.size(); ++i) receptacle_named[plan_->receptacles[i].name] = i;
+  for (size_t i = 0; i < plan_->lamps.size(); ++i) lamp_named[plan_->lamps[i].name] = i;
+  for (size_t i = 0; i < game_.objects.size(); ++i) object_named[game_.objects[i].name] = i;
+  auto find = [](const absl::flat_hash_map<std::string, int>& m, const std::string& name) {
+    const auto it = m.find(name);
+    return it == m.end() ? -1 : it->second;
+  };
+  for (const alfred::Entity& r : problem.of(Kind::kReceptacle)) {
+    receptacle_of_.push_back(find(receptacle_named, r.name));
+  }
+  for (const alfred::Entity& o : problem.of(Kind::kObject)) {
+    object_of_.push_back(find(object_named, o.name));
+    lamp_of_.push_back(find(lamp_named, o.name));
+  }
 }
 
 void RealGameView::Show(const alfred::AlfredGame& game, HouseholdEnv& env) const {

@@ -3,7 +3,8 @@
 // are mapped onto the catalog's types (by ALFWorld type name) as a Game and FloorPlan of the
 // household environment, and each state (where the agent is, what is open, held, hot, cold,
 // clean, which lamps are on) is shown through HouseholdEnv::ShowState. Entities of types the
-// catalog does not draw are left out of the picture (the text still names them).
+// catalog does not draw are left out of the picture (the text still names them). Games of the
+// built-in generator keep their own floor plan.
 #pragma once
 
 #include <memory>
@@ -20,6 +21,9 @@ class RealGameView {
   // `scene_name`: the game's name ("<task>-<Obj>-<Recep>-<scene number>/<trial>"), which gives
   // the room type and the renderer's colours.
   RealGameView(const alfred::Problem& problem, const std::string& scene_name);
+  // A game of the built-in generator (env/generated wrote `problem` from it): drawn with its own
+  // floor plan, so its frames are the household environment's frames of the same state.
+  RealGameView(const alfred::Problem& problem, const Game& generated);
 
   // Puts `env` in the state of `game` (which must play the problem given at construction).
   void Show(const alfred::AlfredGame& game, HouseholdEnv& env) const;
