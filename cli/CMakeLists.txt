@@ -5,6 +5,7 @@ add_executable(viper
   agent_commands.cc
   captioner_commands.cc
   captioner_serve_command.cc
+  curves_command.cc
   env_commands.cc
   env_diff_command.cc
   env_export_command.cc

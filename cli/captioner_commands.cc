@@ -43,7 +43,7 @@ int CaptionerTrain(const Args& args) {
                                  "and their ground-truth descriptions; writes a Hugging Face folder.");
   const captioner_service::CaptionerTrainOptions d;  // the flags' defaults are the options' defaults
   p.AddString("out", "runs/captioner", "output model folder");
-  p.AddDouble("minutes", d.minutes, "optimisation time budget");
+  p.AddDouble("minutes", d.minutes, "optimisation time budget (0 with --max-steps: steps only, the same training on any machine)");
   p.AddInt("games", d.max_games, "train-split games to collect frames from");
   p.AddInt("batch", d.batch_size, "batch size");
   p.AddDouble("lr", d.learning_rate, "peak learning rate");
@@ -114,8 +114,12 @@ int CaptionerTrain(const Args& args) {
                                            "--vision-strides: four strides >= 1, --window >= 1"));
   }
   // decay_fraction, the architecture (vision_mlp_ratio, text_heads, ...) and threads are checked by TrainTinyCaptioner first.
-  if (!(o.minutes > 0) || o.max_games < 1 || o.batch_size < 1) {
-    return Fail(absl::InvalidArgumentError("--minutes > 0, --games >= 1, --batch >= 1"));
+  const bool step_budget = o.max_steps < d.max_steps;
+  if (!(o.minutes > 0 || (o.minutes == 0 && step_budget)) || o.max_steps < 1 || o.max_games < 1 ||
+      o.batch_size < 1) {
+    return Fail(absl::InvalidArgumentError(
+        "--minutes > 0 (or 0 with --max-steps: a step budget only), --max-steps >= 1, --games >= 1, "
+        "--batch >= 1"));
   }
   o.progress = [](const std::string& line) { std::cout << line << std::endl; };
   // Large blocks stay in glibc's heap: the optimiser's ~6 MB temporaries would otherwise be mapped

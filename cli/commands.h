@@ -14,6 +14,7 @@ int EnvPlay(const Args& args);
 int EnvServe(const Args& args);
 int EnvDiff(const Args& args);
 int EnvExport(const Args& args);
+int Curves(const Args& args);
 int EnvSceneStats(const Args& args);
 int EnvContactSheet(const Args& args);
 int Expert(const Args& args);

@@ -45,6 +45,7 @@ const std::vector<Subcommand>& Subcommands() {
       {{"cluster"}, "run captioner, learner ranks and actors as local processes", Cluster},
       {{"bench", "system"}, "cluster env steps/s with 1/2/4 actors; Mistral-7B-sized LoRA broadcast to 8 actors", bench::BenchSystem},
       {{"eval"}, "success per task type (the paper's Table 1) for a checkpoint and baselines", Eval},
+      {{"curves"}, "learning curves (BC epochs, PPO updates) as one PNG", Curves},
       {{"explain"}, "integrated-gradients explanations of an episode (HTML report) or --eval localisation scores", Explain},
       {{"bench", "captioner-load"}, "concurrent clients against a CaptionerService: statuses, latency, RSS", bench::CaptionLoadTest},
   };

@@ -31,18 +31,20 @@ LIMIT=$([ $SMOKE = 1 ] && echo 12 || echo 600)
 $VIPER expert --split train --limit "$LIMIT" --out "$OUT/demos"
 stage 4/11 "contact sheet of 16 frames"
 $VIPER env contact-sheet --split valid_unseen --frames 16 --out "$OUT/contact_sheet.png"
+# Budgets are counts, not minutes: the same seeds give the same captioner on any machine (up to
+# float rounding); only the time differs (~9.5 min for 4,400 steps on the README's 2 cores).
 if [ $SMOKE = 1 ]; then
-  CAPTIONER=$OUT/captioner; MINUTES=0.4; FRAMES=48; CAPTION_GAMES=200
+  CAPTIONER=$OUT/captioner; CAPTION_STEPS=150; FRAMES=48; CAPTION_GAMES=200
 else
-  CAPTIONER=runs/captioner; MINUTES=9.25; FRAMES=600; CAPTION_GAMES=3553
+  CAPTIONER=runs/captioner; CAPTION_STEPS=4400; FRAMES=600; CAPTION_GAMES=3553
 fi
 stage 5/11 "captioner: tiny Florence-2 trained on household frames ($CAPTIONER)"
-if [ -f "$CAPTIONER/model.safetensors" ] && [ $SMOKE = 0 ]; then
-  echo "using the captioner trained earlier ($CAPTIONER/training_info.json)"
+cached_steps() { python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('steps', -1))" "$1" 2>/dev/null || echo -1; }
+if [ $SMOKE = 0 ] && [ -f "$CAPTIONER/model.safetensors" ] && \
+   [ "$(cached_steps "$CAPTIONER/training_info.json")" = "$CAPTION_STEPS" ]; then
+  echo "using the captioner trained earlier ($CAPTIONER/training_info.json: $CAPTION_STEPS steps)"
 else
-  # Nothing else runs during this stage, so both cores: ~4,300-4,900 steps of 128 x 128 frames in
-  # 9.25 min (see the README for valid_unseen object-mention P/R over five seeds).
-  $VIPER captioner train --out "$CAPTIONER" --minutes $MINUTES --games $CAPTION_GAMES --threads 2
+  $VIPER captioner train --out "$CAPTIONER" --max-steps $CAPTION_STEPS --minutes 0 --games $CAPTION_GAMES --threads 2
 fi
 stage 6/11 "captioner: object-mention precision/recall on valid_unseen frames"
 $VIPER captioner eval --model "$CAPTIONER" --split valid_unseen --max-frames $FRAMES
@@ -105,6 +107,7 @@ table = "\n".join(lines)
 open(f"{out}/table.md", "w").write(table + "\n")
 print(table)
 PY
+$VIPER curves --bc "$OUT/bc/bc_log.json" --ppo "$RUN/metrics.csv" --out "$OUT/curves.png"
 stage 11/11 "explanations: integrated gradients of the BC+PPO policy's decisions on valid_unseen game 0"
 EXPLAIN_STEPS=$([ $SMOKE = 1 ] && echo 3 || echo 0)
 $VIPER explain --checkpoint "$PPO_CKPT" --captioner "$CAPTIONER" --split valid_unseen --game 0 \

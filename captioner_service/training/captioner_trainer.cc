@@ -495,7 +495,8 @@ void CaptionerTraining::CollectParameters() {
 
 absl::Status CaptionerTraining::Train() {
   Rng rng(o_.seed);  // draws the batches
-  budget_s_ = o_.minutes * 60.0;
+  // minutes 0: no time budget, the step count alone decides (the same training on any machine).
+  budget_s_ = o_.minutes > 0 ? o_.minutes * 60.0 : std::numeric_limits<double>::infinity();
   train_start_ = Elapsed();
   for (int sh = 0; sh < shards_; ++sh) {
     shard_pixels_.push_back(torch::empty({o_.batch_size, 3, proc_.height, proc_.width}));
