@@ -33,6 +33,15 @@ absl::StatusOr<nlohmann::json> ReadJson(const fs::path& path) {
 
 }  // namespace
 
+std::string SplitFolder(const std::string& root, const std::string& split) {
+  std::error_code ec;
+  if (split == "train" && !fs::is_directory(fs::path(root) / "train", ec) &&
+      fs::is_directory(fs::path(root) / "valid_train", ec)) {
+    return "valid_train";
+  }
+  return split;
+}
+
 std::string GoalOf(const std::string& task_sentence) {
   absl::string_view goal = task_sentence;
   const size_t at = goal.rfind("Your task is to: ");
@@ -98,11 +107,7 @@ absl::StatusOr<std::shared_ptr<const std::vector<GameFile>>> GameLibrary::List(
     if (auto it = listings_.find(split); it != listings_.end()) return it->second;
   }
   std::error_code ec;
-  std::string folder = split;
-  if (split == "train" && !fs::is_directory(fs::path(root_) / "train", ec) &&
-      fs::is_directory(fs::path(root_) / "valid_train", ec)) {
-    folder = "valid_train";
-  }
+  const std::string folder = SplitFolder(root_, split);
   if (folder.empty() || absl::StrContains(folder, "/") || folder == "." || folder == ".." ||
       !fs::is_directory(fs::path(root_) / folder, ec)) {
     std::vector<std::string> have;

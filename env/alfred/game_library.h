@@ -53,6 +53,10 @@ class GameLibrary {
   absl::flat_hash_map<std::string, std::shared_ptr<const Problem>> problems_ ABSL_GUARDED_BY(mu_);
 };
 
+// The folder a split's games are in under `root` (json_2.1.1): the split's name, or "valid_train"
+// for "train" when only the 200-game train sample is there.
+std::string SplitFolder(const std::string& root, const std::string& split);
+
 // "Your task is to: put a mug in cabinet." -> "put a mug in cabinet"
 std::string GoalOf(const std::string& task_sentence);
 

@@ -4,6 +4,7 @@
 #include <fstream>
 
 #include "absl/strings/str_cat.h"
+#include "env/alfred/game_library.h"
 
 namespace viper::env::alfred {
 
@@ -30,7 +31,7 @@ absl::StatusOr<std::vector<TranscriptEpisode>> ReadTranscripts(const std::string
     t.seed = e.value("seed", 0);
     t.version = e.value("data_version", "2.1.1") == "2.1.1" ? GrammarVersion::k2_1_1
                                                             : GrammarVersion::k2_1_2;
-    t.game_file = absl::StrCat(root, "/", t.split, "/", t.game, "/game.tw-pddl");
+    t.game_file = absl::StrCat(root, "/", SplitFolder(root, t.split), "/", t.game, "/game.tw-pddl");
     t.steps = e["steps"];
     for (size_t s = 1; s < t.steps.size(); ++s) {
       if (!t.steps[s].is_object() || !t.steps[s].value("command", nlohmann::json()).is_string()) {
