@@ -28,7 +28,9 @@ constexpr std::array<absl::string_view, kNumRoomTypes> kRoomNames = {"Kitchen", 
                                                                    "Bedroom", "Bathroom"};
 
 // Furniture per room type: (receptacle, min, max, presence). Our own choice, shaped like ALFRED's
-// scenes: every kitchen can heat, cool and clean; every bathroom can clean.
+// scenes: every kitchen can heat, cool and clean; every bathroom can clean. The counts follow the
+// real game files (../shared/alfworld: valid_seen and the train sample, per room type): kitchens
+// ~34 receptacles (~14 cabinets, ~6 drawers, ~4 stove burners), the other rooms ~14-15.
 struct FurnitureRow {
   const char* type;
   int min_count, max_count;
@@ -36,24 +38,24 @@ struct FurnitureRow {
 };
 const std::vector<std::vector<FurnitureRow>> kFurniture = {
     // Kitchen
-    {{"Cabinet", 3, 9, 1.0}, {"CounterTop", 1, 3, 1.0}, {"Drawer", 2, 6, 0.9},
+    {{"Cabinet", 6, 22, 1.0}, {"CounterTop", 1, 3, 1.0}, {"Drawer", 2, 10, 0.95},
      {"Fridge", 1, 1, 1.0}, {"Microwave", 1, 1, 1.0}, {"SinkBasin", 1, 1, 1.0},
-     {"StoveBurner", 2, 4, 1.0}, {"CoffeeMachine", 1, 1, 1.0}, {"DiningTable", 1, 1, 0.6},
-     {"GarbageCan", 1, 1, 1.0}, {"Shelf", 1, 3, 0.4}, {"Toaster", 1, 1, 0.8}},
+     {"StoveBurner", 3, 5, 1.0}, {"CoffeeMachine", 1, 1, 1.0}, {"DiningTable", 1, 2, 0.55},
+     {"GarbageCan", 1, 1, 1.0}, {"Shelf", 1, 3, 0.15}, {"Toaster", 1, 1, 0.9}},
     // LivingRoom
-    {{"ArmChair", 1, 2, 0.8}, {"Sofa", 1, 1, 1.0}, {"CoffeeTable", 1, 1, 0.8},
-     {"SideTable", 1, 2, 0.9}, {"DiningTable", 1, 1, 0.3}, {"Drawer", 1, 4, 0.6},
-     {"Cabinet", 1, 4, 0.5}, {"Shelf", 1, 4, 0.6}, {"GarbageCan", 1, 1, 1.0},
-     {"TVStand", 1, 1, 0.7}, {"Ottoman", 1, 1, 0.3}, {"Safe", 1, 1, 0.2}, {"Dresser", 1, 1, 0.3}},
+    {{"ArmChair", 1, 2, 0.95}, {"Sofa", 1, 1, 1.0}, {"CoffeeTable", 1, 2, 0.8},
+     {"SideTable", 1, 3, 0.75}, {"DiningTable", 1, 1, 0.5}, {"Drawer", 2, 10, 0.75},
+     {"Cabinet", 2, 6, 0.1}, {"Shelf", 2, 10, 0.4}, {"GarbageCan", 1, 1, 1.0},
+     {"TVStand", 1, 1, 0.5}, {"Ottoman", 1, 1, 0.2}, {"Safe", 1, 1, 0.05}, {"Dresser", 1, 1, 0.35}},
     // Bedroom
-    {{"Bed", 1, 1, 1.0}, {"Desk", 1, 1, 0.8}, {"Dresser", 1, 1, 0.7}, {"Drawer", 2, 6, 1.0},
-     {"Shelf", 1, 4, 0.6}, {"SideTable", 1, 2, 0.8}, {"GarbageCan", 1, 1, 1.0},
-     {"LaundryHamper", 1, 1, 0.5}, {"Safe", 1, 1, 0.3}, {"ArmChair", 1, 1, 0.4}},
+    {{"Bed", 1, 1, 1.0}, {"Desk", 1, 1, 0.7}, {"Dresser", 1, 1, 0.5}, {"Drawer", 2, 10, 0.95},
+     {"Shelf", 2, 6, 0.65}, {"SideTable", 1, 2, 0.65}, {"GarbageCan", 1, 1, 1.0},
+     {"LaundryHamper", 1, 1, 0.3}, {"Safe", 1, 1, 0.15}, {"ArmChair", 1, 2, 0.25}},
     // Bathroom
-    {{"Toilet", 1, 1, 1.0}, {"ToiletPaperHanger", 1, 1, 1.0}, {"TowelHolder", 1, 1, 0.8},
-     {"HandTowelHolder", 1, 1, 0.7}, {"SinkBasin", 1, 2, 1.0}, {"BathtubBasin", 1, 1, 0.6},
-     {"Cabinet", 2, 4, 0.9}, {"CounterTop", 1, 1, 1.0}, {"Drawer", 1, 4, 0.5},
-     {"GarbageCan", 1, 1, 1.0}, {"Shelf", 1, 2, 0.4}},
+    {{"Toilet", 1, 1, 1.0}, {"ToiletPaperHanger", 1, 1, 1.0}, {"TowelHolder", 1, 2, 1.0},
+     {"HandTowelHolder", 1, 2, 1.0}, {"SinkBasin", 1, 2, 1.0}, {"BathtubBasin", 1, 1, 0.75},
+     {"Cabinet", 2, 6, 0.5}, {"CounterTop", 1, 1, 0.85}, {"Drawer", 2, 6, 0.55},
+     {"GarbageCan", 1, 1, 1.0}, {"Shelf", 1, 3, 0.3}},
 };
 
 // Movable object types that occur in each room type.

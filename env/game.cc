@@ -232,10 +232,16 @@ std::optional<std::vector<ObjectInstance>> PlaceObjects(const FloorPlan& plan, R
     if (o != task.object_type && PlanAccepts(plan, o, -1)) others.push_back(o);
   }
   rng.Shuffle(others);
-  const int n_types = std::min<int>(others.size(), rng.UniformInt(6, 11));
+  // Distractor types and instances per type as in the real game files: ~43 objects in a kitchen,
+  // ~16-22 elsewhere; 1.8 instances per type on average, up to 7.
+  static constexpr std::array<std::pair<int, int>, kNumRoomTypes> kDistractorTypes = {
+      {{15, 24}, {9, 13}, {9, 14}, {6, 9}}};
+  const auto [fewest, most] = kDistractorTypes[static_cast<int>(room)];
+  const int n_types = std::min<int>(others.size(), rng.UniformInt(fewest, most));
   for (int i = 0; i < n_types; ++i) {
     const double u = rng.UniformReal();
-    AddInstances(plan, others[i], u < 0.6 ? 1 : (u < 0.9 ? 2 : 3), -1, rng, &placement);
+    const int count = u < 0.5 ? 1 : u < 0.78 ? 2 : u < 0.92 ? 3 : rng.UniformInt(4, 7);
+    AddInstances(plan, others[i], count, -1, rng, &placement);
   }
   return std::move(placement.objects);
 }

@@ -159,6 +159,7 @@ TEST(HouseholdEnvTest, AdmissibleCommandsAreSortedAndAllValid) {
 TEST(HouseholdEnvTest, DataVersion213UsesMove) {
   EnvOptions options;
   options.data_version = DataVersion::k2_1_3;
+  options.episode_cap = 50;  // room for the expert's search of a large scene
   HouseholdEnv env(options);
   const Game game = FindGame(TaskType::kPickAndPlace);
   env.Reset(game);
@@ -182,7 +183,9 @@ TEST(HouseholdEnvTest, DataVersion213UsesMove) {
 }
 
 TEST(HouseholdEnvTest, WinGivesRewardOnce) {
-  HouseholdEnv env;
+  EnvOptions options;
+  options.episode_cap = 50;  // room for the expert's search of a large scene
+  HouseholdEnv env(options);
   const Game game = FindGame(TaskType::kPickAndPlace);
   env.Reset(game);
   auto expert = Expert::Create(env.observation(), DataVersion::k2_1_1);

@@ -2,6 +2,7 @@
 
 #include "absl/strings/match.h"
 #include "common/hash.h"
+#include "env/catalog.h"
 #include "env/rollout.h"
 #include "gtest/gtest.h"
 
@@ -73,7 +74,10 @@ TEST_F(RendererFrameTest, FrameShapesBoxesMasksAndDescriptions) {
           EXPECT_EQ(cv::countNonZero(outside), 0) << e.name;
           if (e.kind == EntityKind::kObject) {
             EXPECT_GT(visible, 20) << e.name;
-            EXPECT_NE(f.description.find(e.type), std::string::npos) << e.type << " | " << f.description;
+            // "a butter knife", or "two butter knives" when there are several.
+            EXPECT_TRUE(f.description.find(e.type) != std::string::npos ||
+                        f.description.find(PluralNoun(e.type)) != std::string::npos)
+                << e.type << " | " << f.description;
             ++object_frames;
           }
         }
