@@ -7,6 +7,8 @@
 
 #include "absl/strings/str_format.h"
 #include "cli/commands.h"
+#include "absl/container/flat_hash_map.h"
+#include "env/alfred/transcripts.h"
 #include "env/game.h"
 #include "env/renderer.h"
 #include "env/rollout.h"
@@ -59,14 +61,11 @@ void AddExpertFlags(ArgParser& p) {
   p.AddRequired("split", "train, valid_seen or valid_unseen");
   p.AddInt("limit", 0, "play only the first N games (0 = all)");
   p.AddString("out", "", "folder to write demonstrations to");
+  p.AddString("transcripts", "",
+              "replay the expert episodes of these ALFWorld-engine transcripts "
+              "(record_transcripts.py) instead of playing the rule-based expert; needs --env-data");
   p.AddBool("json", "print JSON");
   AddEnvFlags(p);
-}
-
-// The first --limit games of the set, or all of them.
-absl::StatusOr<int> GamesToPlay(const ArgParser& p, const env::GameSet& set) {
-  if (p.GetInt("limit") < 0) return absl::InvalidArgumentError("--limit must be >= 0");
-  return p.GetInt("limit") == 0 ? set.size() : std::min<int>(set.size(), p.GetInt("limit"));
 }
 
 absl::Status CreateOutDir(const std::string& out_dir) {
@@ -84,9 +83,10 @@ absl::Status CreateOutDir(const std::string& out_dir) {
 struct ExpertRun {
   const env::EnvOptions& options;
   env::Split split;
-  const env::GameSet& set;
   int games;
   std::string out_dir;
+  // Recorded expert episodes to replay instead (game name -> commands); null: the env's expert.
+  const absl::flat_hash_map<std::string, std::vector<std::string>>* replay = nullptr;
 };
 
 // One episode's demonstration as it is played: a PNG per step and the steps for episode.json.
@@ -95,26 +95,6 @@ struct DemoRecording {
   json steps = json::array();
   absl::Status write_status;  // the first PNG that failed; later frames are not written
 };
-
-// The step callback that fills `rec`; both arguments must outlive the episode.
-std::function<void(const env::RolloutStep&)> RecordSteps(const std::string& out_dir,
-                                                         DemoRecording* rec) {
-  return [&out_dir, rec](const env::RolloutStep& s) {
-    const std::string frame_name = absl::StrFormat("frame_%03d.png", s.t);
-    if (rec->write_status.ok()) {
-      rec->write_status =
-          env::WritePng(s.frame->rgb, out_dir + "/" + rec->episode_dir + "/" + frame_name);
-    }
-    rec->steps.push_back({{"t", s.t},
-                          {"frame", frame_name},
-                          {"observation", s.observation},
-                          {"description", s.frame->description},
-                          {"admissible", s.admissible},
-                          {"action", s.action},
-                          {"reward", s.reward},
-                          {"done", s.done}});
-  };
-}
 
 // Writes the episode's episode.json and adds its line to the manifest.
 absl::Status WriteEpisode(const ExpertRun& run, int index, const std::string& game_name,
@@ -137,49 +117,29 @@ absl::Status WriteEpisode(const ExpertRun& run, int index, const std::string& ga
   return absl::OkStatus();
 }
 
-// Plays the games in order, counting per task type; with out_dir, writes each demonstration and
-// collects the manifest's episodes into `manifest_episodes`.
-absl::StatusOr<TaskTallies> PlayGames(const ExpertRun& run, json* manifest_episodes) {
-  const bool record = !run.out_dir.empty();
-  env::HouseholdEnv household(run.options);
-  env::Renderer renderer(run.options.image_size);
-  TaskTallies tally{};
-  for (int i = 0; i < run.games; ++i) {
-    auto game = run.set.Generate(i);
-    if (!game.ok()) return game.status();
-    DemoRecording rec;
-    std::function<void(const env::RolloutStep&)> on_step;
-    if (record) {
-      rec.episode_dir = absl::StrFormat("%s_%04d", env::SplitName(run.split), i);
-      std::filesystem::create_directories(run.out_dir + "/" + rec.episode_dir);
-      on_step = RecordSteps(run.out_dir, &rec);
-    }
-    auto summary = env::RunExpertEpisode(household, *game, record ? &renderer : nullptr, on_step);
-    if (!summary.ok()) return summary.status();
-    if (!rec.write_status.ok()) return rec.write_status;
-    tally[static_cast<int>(game->task.type)].Add(*summary);
-    if (record) {
-      if (absl::Status s =
-              WriteEpisode(run, i, game->name, std::string(env::TaskTypeName(game->task.type)),
-                           game->task.goal, *summary, rec, manifest_episodes);
-          !s.ok()) {
-        return s;
-      }
-    }
-  }
-  return tally;
-}
-
-// The same from any env source (real game files, an EnvService): the env's own expert
-// (expert_action) plays, and frames come from the source when it renders.
-absl::StatusOr<TaskTallies> PlaySourceGames(const ExpertRun& run, env::BatchedEnv& envs,
-                                            const std::vector<env::GameInfo>& games,
-                                            json* manifest_episodes) {
+// Plays the games in order through the env source (the built-in games or real game files in
+// this process, or an EnvService), counting per task type: the env's own expert (expert_action)
+// plays, and frames come from the source when it renders. With out_dir, writes each
+// demonstration and collects the manifest's episodes into `manifest_episodes`.
+absl::StatusOr<TaskTallies> PlayGames(const ExpertRun& run, env::BatchedEnv& envs,
+                                      const std::vector<env::GameInfo>& games,
+                                      json* manifest_episodes) {
   const bool record = !run.out_dir.empty();
   env::EnvOptions eo = run.options;
   eo.render = record && eo.render;
   TaskTallies tally{};
   for (int i = 0; i < run.games; ++i) {
+    // Replaying: only the games the recording has, each with its recorded commands.
+    const std::vector<std::string>* replay = nullptr;
+    if (run.replay != nullptr) {
+      const auto it = run.replay->find(games[i].name);
+      if (it == run.replay->end()) continue;
+      replay = &it->second;
+    }
+    auto next_action = [&](const env::EnvObservation& o) -> std::string {
+      if (replay == nullptr) return o.expert_action;
+      return o.steps < static_cast<int>(replay->size()) ? (*replay)[o.steps] : "";
+    };
     absl::StatusOr<std::vector<env::EnvObservation>> obs = envs.Reset({{0, run.split, i, eo}});
     if (!obs.ok()) return obs.status();
     DemoRecording rec;
@@ -187,13 +147,13 @@ absl::StatusOr<TaskTallies> PlaySourceGames(const ExpertRun& run, env::BatchedEn
     if (record) std::filesystem::create_directories(run.out_dir + "/" + rec.episode_dir);
     env::EnvObservation o = (*obs)[0];
     const std::string goal = o.goal;
-    while (!o.done && !o.expert_action.empty()) {
+    while (!o.done && !next_action(o).empty()) {
       if (record) {
         const std::string frame_name = absl::StrFormat("frame_%03d.png", o.steps);
         json step = {{"t", o.steps},
                      {"observation", o.text},
                      {"admissible", o.admissible_commands},
-                     {"action", o.expert_action}};
+                     {"action", next_action(o)}};
         if (o.frame.has_value()) {
           cv::Mat rgb(o.frame->height, o.frame->width, CV_8UC3, o.frame->rgb.data());
           if (absl::Status s =
@@ -206,7 +166,7 @@ absl::StatusOr<TaskTallies> PlaySourceGames(const ExpertRun& run, env::BatchedEn
         }
         rec.steps.push_back(std::move(step));
       }
-      obs = envs.Step({{0, o.expert_action}});
+      obs = envs.Step({{0, next_action(o)}});
       if (!obs.ok()) return obs.status();
       o = (*obs)[0];
       if (record) {
@@ -229,6 +189,25 @@ absl::StatusOr<TaskTallies> PlaySourceGames(const ExpertRun& run, env::BatchedEn
     }
   }
   return tally;
+}
+
+// The commands of every expert episode in a transcript file, by game name.
+absl::Status ReadExpertCommands(const std::string& path, const std::string& data,
+                                env::DataVersion version,
+                                absl::flat_hash_map<std::string, std::vector<std::string>>* out) {
+  const env::alfred::GrammarVersion grammar = version == env::DataVersion::k2_1_1
+                                                  ? env::alfred::GrammarVersion::k2_1_1
+                                                  : env::alfred::GrammarVersion::k2_1_2;
+  absl::StatusOr<std::vector<env::alfred::TranscriptEpisode>> episodes =
+      env::alfred::ReadTranscripts(path, data);
+  if (!episodes.ok()) return episodes.status();
+  for (const env::alfred::TranscriptEpisode& e : *episodes) {
+    if (e.policy != "expert" || e.version != grammar) continue;
+    std::vector<std::string>& commands = (*out)[e.game];
+    commands.clear();
+    for (size_t t = 1; t < e.steps.size(); ++t) commands.push_back(e.steps[t]["command"].get<std::string>());
+  }
+  return absl::OkStatus();
 }
 
 TaskTally Total(const TaskTallies& tally) {
@@ -307,31 +286,29 @@ int Expert(const Args& args) {
   if (!options.ok()) return Fail(options.status());
   auto split = env::ParseSplit(p.GetString("split"));
   if (!split.ok()) return Fail(split.status());
-  auto set = env::GameSet::Create(*split, options->seed);
-  if (!set.ok()) return Fail(set.status());
-  auto games = GamesToPlay(p, *set);
+  if (p.GetInt("limit") < 0) return Fail(absl::InvalidArgumentError("--limit must be >= 0"));
+  // The games and the expert are the env source's: the same engine BC and evaluation play.
+  absl::StatusOr<std::unique_ptr<env::BatchedEnv>> envs = env::OpenEnvs(options->source, 1, "expert");
+  if (!envs.ok()) return Fail(envs.status());
+  absl::StatusOr<std::vector<env::GameInfo>> games = (*envs)->ListGames(*split, options->seed);
   if (!games.ok()) return Fail(games.status());
-  // Real game files or an EnvService: the games and the expert are the source's.
-  std::unique_ptr<env::BatchedEnv> source_envs;
-  std::vector<env::GameInfo> source_games;
-  if (!options->source.data.empty() || options->source.remote()) {
-    absl::StatusOr<std::unique_ptr<env::BatchedEnv>> opened =
-        env::OpenEnvs(options->source, 1, "expert");
-    if (!opened.ok()) return Fail(opened.status());
-    source_envs = *std::move(opened);
-    absl::StatusOr<std::vector<env::GameInfo>> listed =
-        source_envs->ListGames(*split, options->seed);
-    if (!listed.ok()) return Fail(listed.status());
-    source_games = *std::move(listed);
-    const int n = static_cast<int>(source_games.size());
-    *games = p.GetInt("limit") == 0 ? n : std::min<int>(n, p.GetInt("limit"));
+  const int n = static_cast<int>(games->size());
+  const int count = p.GetInt("limit") == 0 ? n : std::min<int>(n, p.GetInt("limit"));
+  absl::flat_hash_map<std::string, std::vector<std::string>> replay;
+  if (!p.GetString("transcripts").empty()) {
+    if (options->source.data.empty()) {
+      return Fail(absl::InvalidArgumentError("--transcripts needs --env-data: the games they were recorded on"));
+    }
+    absl::Status s = ReadExpertCommands(p.GetString("transcripts"), options->source.data,
+                                       options->data_version, &replay);
+    if (!s.ok()) return Fail(s);
   }
-  const ExpertRun run{*options, *split, *set, *games, p.GetString("out")};
+  ExpertRun run{*options, *split, count, p.GetString("out")};
+  if (!replay.empty() || !p.GetString("transcripts").empty()) run.replay = &replay;
   if (absl::Status s = CreateOutDir(run.out_dir); !s.ok()) return Fail(s);
 
   json manifest_episodes = json::array();
-  auto tally = source_envs ? PlaySourceGames(run, *source_envs, source_games, &manifest_episodes)
-                           : PlayGames(run, &manifest_episodes);
+  auto tally = PlayGames(run, **envs, *games, &manifest_episodes);
   if (!tally.ok()) return Fail(tally.status());
   const json summary = SummaryJson(run, *tally);
   if (!run.out_dir.empty()) {
