@@ -13,6 +13,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/file_io.h"
+#include "env/catalog.h"
 #include "protocol/episode_codec.h"
 #include "proto/learner.pb.h"
 
@@ -410,6 +411,13 @@ absl::StatusOr<std::vector<EpisodeAck>> EpisodeIntake::Accept(std::vector<protoc
   for (size_t i = 0; i < episodes.size(); ++i) {
     acks[i].id = episodes[i].id;
     absl::Status s = protocol::ValidateEpisode(episodes[i]);
+    // The task type becomes a metrics label and a key of per-task statistics: only the
+    // environment's own six are taken, so no peer can create labels or state at will.
+    env::TaskType type;
+    if (s.ok() && !env::ParseTaskType(episodes[i].task_type, &type)) {
+      s = absl::InvalidArgumentError(absl::StrCat("task_type '", episodes[i].task_type,
+                                                  "' is not one of the environment's task types"));
+    }
     valid[i] = s.ok();
     if (!s.ok()) acks[i].reason = std::string(s.message());
   }

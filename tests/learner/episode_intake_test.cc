@@ -136,6 +136,19 @@ TEST(EpisodeIntakeTest, RejectsMalformedWithReasonAndStoresNothingOfIt) {
   EXPECT_EQ(intake->counters().rejected, 1u);
 }
 
+// An authenticated actor still cannot make up a task type: it would become a metrics label.
+TEST(EpisodeIntakeTest, RejectsATaskTypeTheEnvironmentDoesNotHave) {
+  auto intake = OpenOrDie(FreshDir("task_type"), 0);
+  ASSERT_NE(intake, nullptr);
+  protocol::Episode made_up = MakeEpisode("a", 1, 0);
+  made_up.task_type = "label_number_123456";
+  auto acks = intake->Accept({made_up, MakeEpisode("a", 1, 1)});
+  ASSERT_TRUE(acks.ok());
+  EXPECT_THAT(Statuses(*acks), ElementsAre(AckStatus::kRejected, AckStatus::kAccepted));
+  EXPECT_THAT((*acks)[0].reason,
+              HasSubstr("task_type 'label_number_123456' is not one of the environment's task types"));
+}
+
 TEST(EpisodeIntakeTest, ReplayAfterRestartHandsOutExactlyTheUnconsumedOnce) {
   const std::string dir = FreshDir("replay");
   uint64_t checkpoint = 0;
