@@ -94,14 +94,22 @@ absl::Status BuiltinSamples(env::Split split, const env::EnvOptions& options, in
 }
 
 // The real expert's lengths of won episodes, from transcripts (policy "expert").
-absl::Status RealExpertLengths(const std::string& transcripts, SceneSamples* s) {
+// The won expert episodes of `split` in the transcripts (other splits' lines are left out).
+absl::Status RealExpertLengths(const std::string& transcripts, const std::string& data,
+                               const std::string& split, SceneSamples* s) {
   if (transcripts.empty()) return absl::OkStatus();
+  absl::StatusOr<std::shared_ptr<env::alfred::GameLibrary>> library =
+      env::alfred::GameLibrary::Open(data);
+  if (!library.ok()) return library.status();
+  const std::string& root = (*library)->root();
+  const std::string folder = env::alfred::SplitFolder(root, split);
   std::ifstream in(transcripts);
   if (!in) return absl::NotFoundError(absl::StrCat("cannot open --transcripts ", transcripts));
   std::string line;
   while (std::getline(in, line)) {
     json e = json::parse(line, nullptr, false);
     if (e.is_discarded() || e.value("policy", "") != "expert") continue;
+    if (env::alfred::SplitFolder(root, e.value("split", "")) != folder) continue;
     if (e["steps"].back().value("won", false)) s->expert_length.push_back(e["steps"].size() - 1);
   }
   return absl::OkStatus();
@@ -177,7 +185,8 @@ int EnvSceneStats(const Args& args) {
             RealSamples(p.GetString("data"), p.GetString("split"), p.GetInt("limit"), &s);
         !st.ok())
       return Fail(st);
-    if (absl::Status st = RealExpertLengths(p.GetString("transcripts"), &s); !st.ok())
+    if (absl::Status st = RealExpertLengths(p.GetString("transcripts"), p.GetString("data"),
+                                            p.GetString("split"), &s); !st.ok())
       return Fail(st);
   } else {
     absl::StatusOr<env::EnvOptions> options = EnvOptionsFromFlags(p);
