@@ -1,5 +1,6 @@
 #include "actor/actor_process.h"
 
+#include <algorithm>
 #include <chrono>
 #include <random>
 
@@ -226,6 +227,7 @@ class ActingLoop {
     const ActorProcessOptions& options;
     const std::string& actor_id;
     agent::Policy* policy;
+    agent::PolicyChooser* sampler;
     LearnerLink* learner;
     agent::EpisodeRunner* runner;
     ActorMetrics* metrics;
@@ -238,12 +240,14 @@ class ActingLoop {
         num_games_(num_games),
         rng_(seed),
         version_(version),
+        min_usable_version_(version - parts.config.max_policy_lag),
         budget_(parts.config.ActorStepsPerVersion()) {}
 
   // Until options.max_episodes were started and have finished, options.stop is set, or a callback
   // fails.
   absl::Status Run() {
     t0_ = std::chrono::steady_clock::now();
+    if (p_.config.lockstep) return RunLockstep();
     return p_.runner->Run([this] { return NextGame(); },
                           [this](protocol::Episode e) { return OnEpisode(std::move(e)); },
                           [this] { return BetweenSteps(); });
@@ -261,6 +265,14 @@ class ActingLoop {
     return agent::GameRef{split_, static_cast<int>(rng_.Uniform(num_games_))};
   }
 
+  // Lockstep (learner.lockstep): rounds of exactly the actor's share of episodes, each with one
+  // version from start to end; between rounds, waits for the version the learner makes of them.
+  absl::Status RunLockstep();
+  std::optional<agent::GameRef> NextGameOfRound();
+  bool BetweenLockstepSteps();
+  // Applies the next version's weights once the learner publishes them (or returns on stop).
+  absl::Status WaitForNextVersion();
+
   absl::Status OnEpisode(protocol::Episode e);
   void LogProgress() const;
   bool BetweenSteps();
@@ -273,16 +285,66 @@ class ActingLoop {
   Rng rng_;  // picks the games
   int64_t version_;
   int64_t started_ = 0, won_ = 0, finished_ = 0, counted_steps_ = 0, sent_steps_since_version_ = 0;
+  int64_t started_this_round_ = 0;
+  int64_t min_usable_version_ = 0;  // episodes of older versions do not count towards the share
   const int64_t budget_;  // steps to send per version; <= 0: no pacing
   std::chrono::steady_clock::time_point t0_;
 };
+
+absl::Status ActingLoop::RunLockstep() {
+  while (!stopping() && (p_.options.max_episodes <= 0 || started_ < p_.options.max_episodes)) {
+    started_this_round_ = 0;
+    // The round's games and samples follow from (seed, actor, version) alone, not from the
+    // incarnation: a restarted actor plays the same share of a version again.
+    const uint64_t round_seed = MixSeed(p_.config.seed, static_cast<uint64_t>(p_.options.index),
+                                        static_cast<uint64_t>(version_));
+    rng_ = Rng(MixSeed(round_seed, 1));
+    p_.sampler->Reseed(MixSeed(round_seed, 2));
+    VIPER_RETURN_IF_ERROR(
+        p_.runner->Run([this] { return NextGameOfRound(); },
+                       [this](protocol::Episode e) { return OnEpisode(std::move(e)); },
+                       [this] { return BetweenLockstepSteps(); }));
+    VIPER_RETURN_IF_ERROR(WaitForNextVersion());
+  }
+  return absl::OkStatus();
+}
+
+std::optional<agent::GameRef> ActingLoop::NextGameOfRound() {
+  if (started_this_round_ >= p_.config.LockstepShare()) return std::nullopt;
+  std::optional<agent::GameRef> game = NextGame();
+  if (game.has_value()) ++started_this_round_;
+  return game;
+}
+
+bool ActingLoop::BetweenLockstepSteps() {
+  p_.metrics->steps->Get()->Increment(static_cast<double>(p_.runner->env_steps() - counted_steps_));
+  counted_steps_ = p_.runner->env_steps();
+  return !stopping();
+}
+
+absl::Status ActingLoop::WaitForNextVersion() {
+  WeightWatcher& watcher = p_.learner->watcher;
+  while (!stopping()) {
+    if (watcher.latest_version() > version_) {
+      const int64_t before = version_;
+      RefreshWeights();
+      if (version_ > before) return absl::OkStatus();
+      // Acting on with the old weights would only make episodes the learner cannot use.
+      return absl::FailedPreconditionError(absl::StrCat(
+          "lockstep: the learner's weights version ", watcher.latest_version(),
+          " did not apply (see the line above); this actor cannot play its share of it"));
+    }
+    (void)watcher.WaitForVersion(version_ + 1, absl::Milliseconds(500));
+  }
+  return absl::OkStatus();
+}
 
 absl::Status ActingLoop::OnEpisode(protocol::Episode e) {
   ++finished_;
   won_ += e.won;
   // Only episodes the learner can still use count towards this version's share; with
   // max_policy_lag 0 an episode begun under the previous version does not.
-  if (version_ - e.policy_version <= p_.config.max_policy_lag) {
+  if (e.policy_version >= min_usable_version_) {
     sent_steps_since_version_ += static_cast<int64_t>(e.steps.size());
   }
   p_.metrics->episodes->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
@@ -339,6 +401,10 @@ void ActingLoop::RefreshWeights() {
                                          latest->version, ": ", s.message()));
     return;
   }
+  // The learner says which episodes it can still use (above the lag limit, and none of versions
+  // it lost in a crash); the ones it cannot do not count towards this actor's share.
+  min_usable_version_ = std::max(latest->version - p_.config.max_policy_lag,
+                                 latest->oldest_usable_version);
   version_ = latest->version;
   sent_steps_since_version_ = 0;
   p_.runner->set_policy_version(version_);
@@ -379,7 +445,7 @@ absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) 
               absl::StrFormat("%s: incarnation %d, %d envs, perception %s, acting with version %d",
                               actor_id, incarnation, c.envs_per_actor, c.perception, version));
 
-  ActingLoop loop({c, o, actor_id, policy.get(), &learner, &runner, &metrics}, split,
+  ActingLoop loop({c, o, actor_id, policy.get(), &sampler, &learner, &runner, &metrics}, split,
                   static_cast<int>(games.size()), MixSeed(c.seed, incarnation), version);
   absl::Status run = loop.Run();
   learner.Close();

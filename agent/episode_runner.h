@@ -38,6 +38,8 @@ class PolicyChooser final : public ActionChooser {
  public:
   PolicyChooser(const Policy* policy, bool greedy, uint64_t seed) : policy_(policy), greedy_(greedy), rng_(seed) {}
   absl::StatusOr<std::vector<Choice>> Choose(const std::vector<Decision>& decisions) override;
+  // Starts the sampler's stream again from `seed` (lockstep actors: one stream per version).
+  void Reseed(uint64_t seed) { rng_ = Rng(seed); }
 
  private:
   const Policy* policy_;

@@ -35,7 +35,7 @@ Setter Bind(T* field) {
 }  // namespace
 
 nlohmann::json RunConfig::TrainingFingerprint() const {
-  return {{"seed", seed},
+  nlohmann::json f = {{"seed", seed},
           {"policy", {{"base", policy_base}, {"init", policy_init}, {"normalisation", normalisation},
                       {"temperature", temperature}, {"perception", perception}}},
           {"learner", {{"ranks", ranks}, {"steps_per_update", steps_per_update}, {"max_policy_lag", max_policy_lag}}},
@@ -46,7 +46,16 @@ nlohmann::json RunConfig::TrainingFingerprint() const {
                    {"target_kl", ppo.target_kl}, {"value_fit_epochs", ppo.value_fit_epochs},
                    {"value_fit_learning_rate", ppo.value_fit_learning_rate},
                    {"reference_kl_coef", ppo.reference_kl_coef}, {"baseline", ppo.baseline}}}};
+  // Only when on, so that the runs from before lockstep existed still resume.
+  if (lockstep) {
+    f["learner"]["lockstep"] = true;
+    f["learner"]["episodes_per_update"] = episodes_per_update;
+    f["learner"]["actors"] = actors;
+  }
+  return f;
 }
+
+int RunConfig::LockstepShare() const { return episodes_per_update / std::max(1, actors); }
 
 int RunConfig::ActorStepsPerVersion() const {
   if (steps_per_version != 0) return steps_per_version;
@@ -78,6 +87,18 @@ absl::Status RunConfig::Validate() const {
   if (updates < 0) return bad("learner.updates must be >= 0");
   if (steps_per_update < 1) return bad("learner.steps_per_update must be >= 1");
   if (max_policy_lag < 0) return bad("learner.max_policy_lag must be >= 0");
+  if (lockstep) {
+    if (max_policy_lag != 0) {
+      return bad(absl::StrCat("learner.lockstep needs learner.max_policy_lag 0 (it is ", max_policy_lag,
+                              "): every episode of an update is acted by the version before it"));
+    }
+    if (actors < 1 || episodes_per_update < actors || episodes_per_update % actors != 0) {
+      return bad(absl::StrCat("learner.lockstep needs learner.episodes_per_update to be a positive multiple of ",
+                              "actors.count (", episodes_per_update, " episodes, ", actors, " actors)"));
+    }
+  } else if (episodes_per_update != 0) {
+    return bad("learner.episodes_per_update is for learner.lockstep: true (steps_per_update sizes asynchronous updates)");
+  }
   if (checkpoint_every < 1) return bad("learner.checkpoint_every must be >= 1");
   if (keep_checkpoints < 1) return bad("learner.keep_checkpoints must be >= 1");
   if (ppo.epochs < 1 || ppo.minibatch_size < 1) return bad("ppo.epochs and ppo.minibatch_size must be >= 1");
@@ -131,6 +152,7 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
       {"learner", {{"port", Bind(&c.learner_port)}, {"host", Bind(&c.learner_host)}, {"ranks", Bind(&c.ranks)}, {"updates", Bind(&c.updates)},
                    {"backend", Bind(&c.learner_backend)},
                    {"steps_per_update", Bind(&c.steps_per_update)}, {"max_policy_lag", Bind(&c.max_policy_lag)},
+                   {"lockstep", Bind(&c.lockstep)}, {"episodes_per_update", Bind(&c.episodes_per_update)},
                    {"checkpoint_every", Bind(&c.checkpoint_every)}, {"keep_checkpoints", Bind(&c.keep_checkpoints)},
                    {"metrics_port", Bind(&c.learner_metrics_port)}}},
       {"ppo", {{"epochs", Bind(&c.ppo.epochs)}, {"minibatch_size", Bind(&c.ppo.minibatch_size)},

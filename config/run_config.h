@@ -50,6 +50,14 @@ struct RunConfig {
   int updates = 20;
   int steps_per_update = 400;
   int max_policy_lag = 1;
+  // Lockstep: every update learns from exactly `episodes_per_update` episodes, an equal share from
+  // each of actors 0..count-1, all acted by the version before it, in (actor, seq) order; actors
+  // play their share, then wait for the next version. The same seeds then give the same training
+  // on any machine, however fast its processes are (the asynchronous default takes whatever
+  // arrives first). Needs max_policy_lag 0; steps_per_update is not used.
+  bool lockstep = false;
+  int episodes_per_update = 0;
+  int LockstepShare() const;  // episodes each actor plays per version in lockstep
   int checkpoint_every = 5;
   int keep_checkpoints = 3;
   int learner_metrics_port = 0;  // 0 = no /metrics

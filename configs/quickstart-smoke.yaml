@@ -21,8 +21,9 @@ learner:
   port: 50170
   ranks: 1
   updates: 2
-  steps_per_update: 40
-  max_policy_lag: 1
+  lockstep: true          # as the quickstart: the same seeds give the same run on any machine
+  episodes_per_update: 2
+  max_policy_lag: 0
   checkpoint_every: 2
   keep_checkpoints: 3
   metrics_port: 0

@@ -23,8 +23,12 @@ learner:
   port: 50070
   ranks: 1
   updates: 20
-  steps_per_update: 400   # the paper's; ~20 episodes per update here
-  max_policy_lag: 1
+  # Lockstep: each update learns from exactly 20 episodes (10 per actor, ~400 steps, the paper's
+  # batch), all acted by the version before it, so the same seeds give the same PPO run on any
+  # machine; only the time differs.
+  lockstep: true
+  episodes_per_update: 20
+  max_policy_lag: 0
   checkpoint_every: 2
   keep_checkpoints: 3
   metrics_port: 9470

@@ -1,5 +1,6 @@
 #include "learner/learner_process.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cstring>
 #include <filesystem>
@@ -12,6 +13,8 @@
 #include <utility>
 #include <vector>
 
+#include "absl/strings/ascii.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -29,6 +32,7 @@
 #include "learner/ppo.h"
 #include "learner/service/episode_intake.h"
 #include "learner/service/learner_server.h"
+#include "learner/service/lockstep_batch.h"
 #include "learner/service/weight_publisher.h"
 #include "models/core/device.h"
 #include "protocol/episode_codec.h"
@@ -40,6 +44,9 @@ namespace fs = std::filesystem;
 namespace {
 
 constexpr char kLedgerFile[] = "episodes_used.tsv";
+// The highest version ever published, written before actors can see it: a learner that resumes
+// from an older checkpoint continues above it, so actors holding a lost version take the next.
+constexpr char kPublishedVersionFile[] = "published_version";
 
 std::string SerializeBatch(const std::vector<protocol::Episode>& episodes, uint64_t seed) {
   protocol::v1::SubmitRequest r;
@@ -249,12 +256,20 @@ class LearnerLoop {
   // Set-up on rank 0 only.
   absl::Status OpenLedger();
   absl::Status StartServing();
+  // Above the highest version a previous incarnation published, when its checkpoint is older.
+  absl::Status SkipLostVersions();
+  // Every version goes through here: recorded as published before the actors see it.
+  absl::Status PublishVersion(protocol::WeightSet weights);
+  bool IsLostVersion(int64_t version) const;
   absl::Status OpenCsv();
 
   // The update loop (rank 0) and its steps.
   absl::Status Train();
   bool CollectBatch(Batch* batch);
+  bool CollectLockstepBatch(Batch* batch);
   void Admit(protocol::Episode&& e, Batch* batch);
+  void AdmitLockstep(protocol::Episode&& e, LockstepBatch* lockstep, Batch* batch);
+  std::string LedgerLine(const protocol::Episode& e, const char* outcome) const;
   absl::StatusOr<UpdateRecord> Update(const Batch& batch);
   absl::Status Publish(const Batch& batch, UpdateRecord* r);
   void Record(const Batch& batch, const UpdateRecord& r);
@@ -373,7 +388,8 @@ absl::Status LearnerLoop::StartServing() {
   io.log = [this](absl::string_view line) { Say(std::string(line)); };
   VIPER_ASSIGN_OR_RETURN(
       intake_, learner::EpisodeIntake::Open(run_dir_.string(), state_.wal_consumed_offset, io));
-  VIPER_RETURN_IF_ERROR(publisher_.Publish(agent::ExportWeights(*policy_, state_.policy_version)));
+  VIPER_RETURN_IF_ERROR(SkipLostVersions());
+  VIPER_RETURN_IF_ERROR(PublishVersion(agent::ExportWeights(*policy_, state_.policy_version)));
   learner::LearnerServerOptions so;
   so.address = absl::StrCat(c_.bind_host, ":", c_.learner_port);
   so.auth_token = c_.auth_token;
@@ -388,6 +404,45 @@ absl::Status LearnerLoop::StartServing() {
   Say(absl::StrFormat("learner: serving on %s, version %d, %d pending episodes from the log",
                       so.address, state_.policy_version, intake_->pending()));
   return absl::OkStatus();
+}
+
+absl::Status LearnerLoop::SkipLostVersions() {
+  const fs::path path = run_dir_ / kPublishedVersionFile;
+  if (!fs::exists(path)) return absl::OkStatus();
+  VIPER_ASSIGN_OR_RETURN(std::string text, ReadTextFile(path.string()));
+  int64_t published = 0;
+  if (!absl::SimpleAtoi(absl::StripAsciiWhitespace(text), &published) || published < 0) {
+    return absl::DataLossError(absl::StrCat(path.string(), " does not hold a version number: \"",
+                                            absl::StripAsciiWhitespace(text), "\""));
+  }
+  if (published <= state_.policy_version) return absl::OkStatus();
+  // Versions checkpoint+1 .. published were seen by actors, but their updates are gone: their
+  // episodes are lost, and the checkpoint's weights go out as a version above all of them.
+  state_.counters["lost_versions"].push_back({state_.policy_version + 1, published});
+  Say(absl::StrFormat(
+      "learner: versions %d..%d were published but not checkpointed; their episodes are lost, and "
+      "the weights of version %d continue as version %d",
+      state_.policy_version + 1, published, state_.policy_version, published + 1));
+  state_.policy_version = published + 1;
+  state_.counters["oldest_usable_version"] = state_.policy_version;
+  return absl::OkStatus();
+}
+
+bool LearnerLoop::IsLostVersion(int64_t version) const {
+  auto it = state_.counters.find("lost_versions");
+  if (it == state_.counters.end()) return false;
+  for (const auto& range : *it) {
+    if (version >= range[0].get<int64_t>() && version <= range[1].get<int64_t>()) return true;
+  }
+  return false;
+}
+
+absl::Status LearnerLoop::PublishVersion(protocol::WeightSet weights) {
+  weights.oldest_usable_version =
+      std::max(weights.version - c_.max_policy_lag, CounterValue("oldest_usable_version"));
+  VIPER_RETURN_IF_ERROR(WriteFileAtomically((run_dir_ / kPublishedVersionFile).string(),
+                                            absl::StrCat(weights.version, "\n")));
+  return publisher_.Publish(std::move(weights));
 }
 
 absl::Status LearnerLoop::OpenCsv() {
@@ -419,6 +474,7 @@ absl::Status LearnerLoop::Train() {
 
 // Takes episodes until the batch holds steps_per_update usable steps; false when stopped first.
 bool LearnerLoop::CollectBatch(Batch* batch) {
+  if (c_.lockstep) return CollectLockstepBatch(batch);
   batch->start_offset = intake_->consumed_offset();
   while (batch->steps < c_.steps_per_update && !Stopping()) {
     std::vector<protocol::Episode> got = intake_->Take(64);
@@ -431,15 +487,43 @@ bool LearnerLoop::CollectBatch(Batch* batch) {
   return batch->steps >= c_.steps_per_update;
 }
 
-// The policy-lag policy: an episode acted by a version newer than ours is lost (a crashed learner
-// published it but never checkpointed it), one further behind than max_policy_lag is stale; only
+// Takes episodes until every actor's share of this version is in, then puts them in the order
+// the update learns in; false when stopped first. Says which actors it waits for once a minute.
+bool LearnerLoop::CollectLockstepBatch(Batch* batch) {
+  batch->start_offset = intake_->consumed_offset();
+  LockstepBatch lockstep(c_.actors, c_.LockstepShare());
+  auto next_report = Clock::now() + std::chrono::seconds(60);
+  while (!lockstep.complete() && !Stopping()) {
+    // One at a time: episodes after the last one this batch needs stay for the next batch.
+    std::vector<protocol::Episode> got = intake_->Take(1);
+    if (got.empty()) {
+      if (Clock::now() > next_report) {
+        Say(absl::StrCat("learner: update ", state_.updates + 1, " (lockstep) waits for ",
+                         lockstep.Missing()));
+        next_report = Clock::now() + std::chrono::seconds(60);
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+      continue;
+    }
+    AdmitLockstep(std::move(got[0]), &lockstep, batch);
+  }
+  LockstepBatch::Order(&batch->episodes);
+  return lockstep.complete();
+}
+
+std::string LearnerLoop::LedgerLine(const protocol::Episode& e, const char* outcome) const {
+  return absl::StrFormat("%s\t%d\t%d\t%d\t%d\t%s\n", e.id.actor_id, e.id.incarnation, e.id.seq,
+                         e.policy_version, state_.updates, outcome);
+}
+
+// The policy-lag policy: an episode acted by a version newer than ours, or by one a crashed learner
+// published but never checkpointed (SkipLostVersions), is lost; one further behind than max_policy_lag is stale; only
 // the rest are learned from. Every episode gets a ledger line, written once the update is out.
 void LearnerLoop::Admit(protocol::Episode&& e, Batch* batch) {
-  const int64_t lag = state_.policy_version - e.policy_version;
+  const int64_t lag =
+      IsLostVersion(e.policy_version) ? -1 : state_.policy_version - e.policy_version;
   const char* outcome = lag < 0 ? "lost" : lag > c_.max_policy_lag ? "stale" : "used";
-  batch->ledger_lines.push_back(absl::StrFormat("%s\t%d\t%d\t%d\t%d\t%s\n", e.id.actor_id,
-                                                e.id.incarnation, e.id.seq, e.policy_version,
-                                                state_.updates, outcome));
+  batch->ledger_lines.push_back(LedgerLine(e, outcome));
   if (lag < 0) {
     metrics_.lost->Increment();
     Bump("episodes_lost_version", 1);
@@ -451,6 +535,22 @@ void LearnerLoop::Admit(protocol::Episode&& e, Batch* batch) {
     batch->steps += static_cast<int64_t>(e.steps.size());
     batch->episodes.push_back(std::move(e));
   }
+}
+
+// Lockstep: an episode of another version, beyond its actor's share (an actor restarted mid-share
+// plays it again) or from an actor outside the run's count is not learned from (ledger: stale).
+void LearnerLoop::AdmitLockstep(protocol::Episode&& e, LockstepBatch* lockstep, Batch* batch) {
+  if (e.policy_version != state_.policy_version) {
+    Admit(std::move(e), batch);  // lost or stale by the lag policy (max_policy_lag is 0)
+    return;
+  }
+  if (lockstep->Offer(e.id) != LockstepBatch::Verdict::kUse) {
+    batch->ledger_lines.push_back(LedgerLine(e, "stale"));
+    metrics_.stale->Increment();
+    Bump("episodes_stale", 1);
+    return;
+  }
+  Admit(std::move(e), batch);
 }
 
 // Runs the PPO update on every rank and counts it; the record gets all but what Publish adds.
@@ -480,7 +580,7 @@ absl::StatusOr<UpdateRecord> LearnerLoop::Update(const Batch& batch) {
 absl::Status LearnerLoop::Publish(const Batch& batch, UpdateRecord* r) {
   protocol::WeightSet weights = agent::ExportWeights(*policy_, state_.policy_version);
   for (const auto& t : weights.tensors) r->weight_bytes += static_cast<int64_t>(t.bytes.size());
-  VIPER_RETURN_IF_ERROR(publisher_.Publish(std::move(weights)));
+  VIPER_RETURN_IF_ERROR(PublishVersion(std::move(weights)));
   for (const auto& l : batch.ledger_lines) ledger_ << l;
   ledger_.flush();
   r->unix_time =

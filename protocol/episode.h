@@ -59,6 +59,7 @@ struct WeightTensor {
 // A complete LoRA (+ value head) version as the learner publishes it.
 struct WeightSet {
   int64_t version = 0;
+  int64_t oldest_usable_version = 0;  // episodes of older versions are of no use to the learner
   std::vector<WeightTensor> tensors;
 };
 

@@ -26,6 +26,7 @@ bool ForEachWeightsChunk(const WeightSet& set, size_t chunk_bytes,
   chunk_bytes = std::clamp<size_t>(chunk_bytes, 1, kMaxWeightsChunkBytes);
   v1::WeightsChunk chunk;
   chunk.set_version(set.version);
+  chunk.set_oldest_usable_version(set.oldest_usable_version);
   chunk.set_num_tensors(static_cast<uint32_t>(set.tensors.size()));
   if (set.tensors.empty()) {
     chunk.set_tensor_last(true);
@@ -127,6 +128,7 @@ absl::StatusOr<std::optional<WeightSet>> WeightSetAssembler::Add(v1::WeightsChun
     }
     in_progress_ = true;
     set_.version = c.version();
+    set_.oldest_usable_version = c.oldest_usable_version();
     num_tensors_ = c.num_tensors();
     if (num_tensors_ == 0) {
       if (!c.version_last()) return Fail("an empty version must be a single chunk");

@@ -11,7 +11,7 @@ DATA="${1:?usage: real_games_table.sh ALFWORLD_DATA [BC] [PPO] [CAPTIONER]}"
 BC="${2:-runs/quickstart/bc/best}"
 PPO="${3:-$(ls -d runs/quickstart-ppo/checkpoints/ckpt-* | tail -1)}"
 CAPTIONER="${4:-runs/captioner}"
-VIPER=build/cli/viper
+VIPER=${VIPER:-build/cli/viper}
 CAP=50  # ALFWorld's evaluation budget
 for source in real builtin; do
   if [ $source = real ]; then where=(--split valid_seen --env-data "$DATA"); else where=(--split valid_unseen); fi

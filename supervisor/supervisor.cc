@@ -29,6 +29,7 @@ std::vector<ChildSpec> ClusterChildren(const config::RunConfig& config, const st
     ChildSpec c{absl::StrCat("learner-", r),
                 {"viper", "learner", "ppo", "--config", config_path, "--rank", absl::StrCat(r)}};
     c.stops_first = true;
+    c.restart_when_killed = true;
     c.stop_grace_ms = 180000;  // a learner finishes its update before it checkpoints
     children.push_back(c);
   }
@@ -84,7 +85,13 @@ bool Supervisor::ReapChildren(int* main_exit_code) {
       c.pid = -1;
       const std::string how = WIFSIGNALED(status) ? absl::StrCat("killed by signal ", WTERMSIG(status))
                                                   : absl::StrCat("exited with code ", WEXITSTATUS(status));
-      if (c.spec.name == main_child_) {
+      const bool killed = WIFSIGNALED(status);
+      if (killed && c.spec.restart_when_killed && c.restarts < kMaxKilledRestarts) {
+        ++c.restarts;
+        c.pid = SpawnSelf(c.spec.argv, LogOf(c.spec.name));
+        print_(absl::StrFormat("cluster: %s %s; restarted (pid %d, restart %d; it resumes from its newest checkpoint)",
+                               c.spec.name, how, c.pid, c.restarts));
+      } else if (c.spec.name == main_child_) {
         main_done = true;
         *main_exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : 1;
         print_(absl::StrFormat("cluster: %s %s", c.spec.name, how));

@@ -21,6 +21,10 @@ struct ChildSpec {
   std::string name;               // also the log's name: <log_dir>/<name>.log
   std::vector<std::string> argv;  // argv[0] is ignored by SpawnSelf; "viper" by convention
   bool restart_on_exit = false;   // restarted whenever it exits or is killed
+  // Restarted when a signal kills it (SIGKILL, the OOM killer), up to kMaxKilledRestarts times;
+  // its own exit, with any code, still ends the run. For learners: they resume from their newest
+  // checkpoint, so a killed one is restarted rather than ending a run of weeks.
+  bool restart_when_killed = false;
   bool stops_first = false;       // SIGTERM in the first stop phase (learners checkpoint on it)
   int stop_grace_ms = 30000;      // SIGKILL after this long without exiting
 };
@@ -33,13 +37,15 @@ std::vector<ChildSpec> ClusterChildren(const config::RunConfig& config, const st
 
 class Supervisor {
  public:
+  static constexpr int kMaxKilledRestarts = 10;
+
   // `main_child` names the child whose exit ends the run and whose log lines starting with one of
   // `progress_prefixes` are printed; `print` receives every line the supervisor prints.
   Supervisor(std::vector<ChildSpec> children, std::string log_dir, std::string main_child,
              std::vector<std::string> progress_prefixes, std::function<void(const std::string&)> print);
 
   // Starts every child, then supervises until the main child exits (its exit code is returned:
-  // 1 when it was killed) or `*stop` becomes true (0); then stops all children in phases.
+  // 1 when it was killed past its restarts) or `*stop` becomes true (0); then stops all children in phases.
   int Run(const std::atomic<bool>* stop);
 
  private:

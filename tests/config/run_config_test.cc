@@ -154,6 +154,35 @@ TEST_F(RunConfigTest, PolicyTemperatureIsReadValidatedAndFingerprinted) {
   }
 }
 
+TEST_F(RunConfigTest, LockstepIsReadValidatedAndFingerprinted) {
+  auto c = ParseRunConfig(
+      "policy: {base: /m}\nlearner: {lockstep: true, episodes_per_update: 12, max_policy_lag: 0}\n"
+      "actors: {count: 3}\n",
+      kSource);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_TRUE(c->lockstep);
+  EXPECT_EQ(c->LockstepShare(), 4);
+  EXPECT_EQ(c->TrainingFingerprint()["learner"]["lockstep"], true);
+  EXPECT_EQ(c->TrainingFingerprint()["learner"]["episodes_per_update"], 12);
+  // Off, the fingerprint is what it was before lockstep existed: older runs still resume.
+  auto off = ParseRunConfig("policy: {base: /m}\n", kSource);
+  ASSERT_TRUE(off.ok()) << off.status();
+  EXPECT_FALSE(off->TrainingFingerprint()["learner"].contains("lockstep"));
+
+  EXPECT_THAT(ErrorOf("policy: {base: /m}\nlearner: {lockstep: true, episodes_per_update: 4}\n"),
+              HasSubstr("learner.lockstep needs learner.max_policy_lag 0 (it is 1)"));
+  for (const char* episodes : {"0", "3", "5"}) {
+    EXPECT_THAT(ErrorOf(absl::StrCat("policy: {base: /m}\nlearner: {lockstep: true, max_policy_lag: 0, "
+                                     "episodes_per_update: ", episodes, "}\nactors: {count: 2}\n")),
+                HasSubstr("positive multiple of actors.count"))
+        << episodes;
+  }
+  EXPECT_THAT(ErrorOf("policy: {base: /m}\nlearner: {episodes_per_update: 4}\n"),
+              HasSubstr("learner.episodes_per_update is for learner.lockstep: true"));
+  EXPECT_THAT(ErrorOf("policy: {base: /m}\nlearner: {lockstep: maybe}\n"),
+              HasSubstr("learner.lockstep has the wrong type"));
+}
+
 TEST_F(RunConfigTest, AuthTokenFallsBackToTheEnvironment) {
   ::setenv("VIPER_AUTH_TOKEN", "from-env", 1);
   auto c = Parse("");

@@ -1,5 +1,6 @@
 viper_test(episode_intake_test SRCS episode_intake_test.cc LIBS viper_learner_service)
 viper_test(learner_server_test SRCS learner_server_test.cc LIBS viper_learner_service)
+viper_test(lockstep_batch_test SRCS lockstep_batch_test.cc LIBS viper_learner_service)
 # --- viper_learner tests (torch) --------------------------------------------------------
 # libprotobuf.so ahead of libsentencepiece.so in NEEDED: see tests/agent/CMakeLists.txt.
 set(VIPER_TRAINING_TEST_LIBS -Wl,--no-as-needed protobuf::libprotobuf -Wl,--as-needed viper_learner)
@@ -13,3 +14,8 @@ viper_test(bc_trainer_test SRCS bc_trainer_test.cc LIBS ${VIPER_TRAINING_TEST_LI
 add_test(NAME fault_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/fault_test.sh $<TARGET_FILE:viper>
          ${CMAKE_BINARY_DIR}/fault_test_run)
 set_tests_properties(fault_test PROPERTIES TIMEOUT 900 RUN_SERIAL TRUE)
+
+# learner.lockstep: the same seeds give the same PPO run whatever the processes' speed.
+add_test(NAME lockstep_determinism_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/lockstep_determinism_test.sh
+         $<TARGET_FILE:viper> ${CMAKE_BINARY_DIR}/lockstep_determinism_run)
+set_tests_properties(lockstep_determinism_test PROPERTIES TIMEOUT 600 RUN_SERIAL TRUE)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fault test with real processes on loopback: a local cluster (learner + 2 actors, ground-truth
 # descriptions so no captioner is needed), kill -9 of an actor mid-episode and of the learner
-# mid-run, a restart that resumes from the checkpoint, then the ledger audit: every acknowledged
+# mid-run (the launcher restarts both; the learner resumes from its checkpoint), then the ledger audit: every acknowledged
 # episode handed to training at most once (used, stale or from a lost version), none twice.
 # Usage: fault_test.sh VIPER_BINARY WORK_DIR
 set -euo pipefail
@@ -13,7 +13,7 @@ mkdir -p "$WORK"
 cat > "$WORK/run.yaml" <<YAML
 run: {name: fault, dir: $WORK, seed: 3, auth_token: "fault-test-token"}
 policy: {base: $WORK/policy, perception: ground_truth}
-learner: {port: 50270, updates: 12, steps_per_update: 120, checkpoint_every: 1, keep_checkpoints: 2}
+learner: {port: 50270, updates: 12, steps_per_update: 120, checkpoint_every: 2, keep_checkpoints: 2}
 ppo: {epochs: 1, minibatch_size: 40}
 actors: {count: 2, envs_per_actor: 2}
 YAML
@@ -32,21 +32,28 @@ ACTOR_PID=$(sed -n 's/^cluster: started actor-0 (pid \([0-9]*\)).*/\1/p' "$WORK/
 kill -9 "$ACTOR_PID"
 echo "fault_test: killed actor-0 (pid $ACTOR_PID) with SIGKILL"
 wait_for "actor-0 killed by signal 9; restarted" "$WORK/cluster1.out" 30
-wait_for "^update 4/" "$LOG" 240
-sleep 0.3  # into the next collection/update (an update takes ~1 s here)
+# Right after update 5: version 5 is out to the actors, the newest checkpoint holds version 4
+# (checkpoint_every 2). The restarted learner must continue above version 5, or the actors, which
+# only take versions newer than theirs, would never act for it again.
+wait_for "^update 5/" "$LOG" 240
 LEARNER_PID=$(sed -n 's/^cluster: started learner-0 (pid \([0-9]*\)).*/\1/p' "$WORK/cluster1.out")
 # A run that finished before the kill would test nothing: fail loudly instead.
 kill -0 "$LEARNER_PID" 2>/dev/null || { echo "fault_test: learner-0 ended before it could be killed"; tail -n 3 "$LOG"; exit 1; }
 grep -q "^update 12/12" "$LOG" && { echo "fault_test: learner-0 finished before it could be killed"; exit 1; }
 kill -9 "$LEARNER_PID"
 echo "fault_test: killed learner-0 (pid $LEARNER_PID) with SIGKILL"
-wait "$CLUSTER" || true
-"$VIPER" learner audit --run "$WORK/fault" | tee "$WORK/audit1.json"
-
-# The same command again: the learner resumes from its newest checkpoint.
-"$VIPER" cluster --config "$WORK/run.yaml" > "$WORK/cluster2.out" 2>&1
+# The launcher restarts it, and it resumes from its newest checkpoint: one command, one run.
+wait_for "learner-0 killed by signal 9; restarted" "$WORK/cluster1.out" 30
+grep "learner-0 killed by signal 9; restarted" "$WORK/cluster1.out"
+# The watchdog's output goes nowhere: a sleep holding ctest's pipe would keep the test open.
+( sleep 420; kill -TERM "$CLUSTER" ) > /dev/null 2>&1 & WATCHDOG=$!
+wait "$CLUSTER" || { echo "fault_test: the run did not finish within 7 minutes of the learner's restart"; tail -n 20 "$LOG"; exit 1; }
+pkill -P "$WATCHDOG" 2> /dev/null || true
+kill "$WATCHDOG" 2> /dev/null || true
 grep -q "resumed from" "$LOG" || { echo "fault_test: the learner did not resume"; exit 1; }
 grep "resumed from" "$LOG"
+grep "versions 5..5 were published but not checkpointed" "$LOG" || {
+  echo "fault_test: the restarted learner did not skip the lost version 5"; exit 1; }
 grep -q "^update 12/12" "$LOG" || { echo "fault_test: the resumed run did not finish"; exit 1; }
 "$VIPER" learner audit --run "$WORK/fault" | tee "$WORK/audit2.json"
 python3 - "$WORK/audit2.json" <<'PY'

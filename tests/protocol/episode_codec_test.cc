@@ -129,7 +129,8 @@ INSTANTIATE_TEST_SUITE_P(
     [](const ::testing::TestParamInfo<BadCase>& info) { return info.param.name; });
 
 TEST(WeightChunksTest, SplitsIntoChunksOfAtMostOneMiBAndReassembles) {
-  const WeightSet set = MakeWeightSet(9, (5 << 20) + 16);  // 5 MiB + 16 bytes
+  WeightSet set = MakeWeightSet(9, (5 << 20) + 16);  // 5 MiB + 16 bytes
+  set.oldest_usable_version = 8;
   const std::vector<v1::WeightsChunk> chunks = SplitWeightSet(set);
   ASSERT_EQ(chunks.size(), 6u + 1u);  // six for the big tensor, one for the bias
   WeightSetAssembler assembler;
@@ -144,6 +145,7 @@ TEST(WeightChunksTest, SplitsIntoChunksOfAtMostOneMiBAndReassembles) {
   }
   ASSERT_TRUE(out.has_value());
   EXPECT_EQ(out->version, 9);
+  EXPECT_EQ(out->oldest_usable_version, 8);  // actors pace on it
   ASSERT_EQ(out->tensors.size(), 2u);
   for (size_t t = 0; t < 2; ++t) {
     EXPECT_EQ(out->tensors[t].name, set.tensors[t].name);
