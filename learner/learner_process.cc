@@ -26,6 +26,7 @@
 #include "common/metrics/metrics_http_server.h"
 #include "common/random.h"
 #include "common/status_macros.h"
+#include "env/catalog.h"
 #include "learner/checkpoint.h"
 #include "learner/collective.h"
 #include "learner/metrics_csv.h"
@@ -102,6 +103,13 @@ struct LearnerMetrics {
     VIPER_ASSIGN_OR_RETURN(m.episodes_by_task,
                            r.AddCounter("viper_learner_task_episodes_total",
                                         "Used episodes by task type and result.", {"task", "won"}));
+    // Every series of the closed label set from the start, at 0: a success-rate panel divides
+    // won="true" by all, and a series that appears only at the first win would leave it empty.
+    for (env::TaskType t : env::kAllTaskTypes) {
+      for (const char* won : {"true", "false"}) {
+        m.episodes_by_task->WithLabels({std::string(env::TaskTypeName(t)), won});
+      }
+    }
     return m;
   }
 };

@@ -59,6 +59,8 @@ make_hosts() {
 }
 
 on() { local h=$1; shift; ip netns exec "$PREFIX-$h" "$@"; }
+# Background processes are started as `ip netns exec NS CMD &` directly, not through `on`: a
+# function in the background is a subshell, and $! would be its pid, not the process's.
 
 # port_open HOST ADDRESS PORT: from HOST, can a TCP connection to ADDRESS:PORT be made?
 port_open() { on "$1" timeout 2 bash -c "exec 3<>/dev/tcp/$2/$3" 2> /dev/null; }
@@ -84,16 +86,16 @@ cat > "$WORK/run.yaml" <<YAML
 run: {name: multihost, dir: $WORK/runs, seed: 5, auth_token: "$TOKEN", bind: 0.0.0.0}
 policy: {base: $WORK/policy, perception: caption, temperature: 0.7}
 captioner: {model: $WORK/captioner, host: ${ADDRESS[captioner]}, port: 50471}
-learner: {host: ${ADDRESS[learner]}, port: 50470, updates: 3, lockstep: true, episodes_per_update: 6,
+learner: {host: ${ADDRESS[learner]}, port: 50470, updates: 100000, lockstep: true, episodes_per_update: 6,
           max_policy_lag: 0, checkpoint_every: 1, keep_checkpoints: 2, metrics_port: 9470}
 ppo: {epochs: 1, minibatch_size: 32}
 actors: {count: 3, envs_per_actor: 2, metrics_port_base: 9480}
 env: {episode_cap: 12}
 YAML
 
-on captioner "$VIPER" captioner serve --model "$WORK/captioner" --address 0.0.0.0 --port 50471 \
+ip netns exec "$PREFIX-captioner" "$VIPER" captioner serve --model "$WORK/captioner" --address 0.0.0.0 --port 50471 \
   --metrics-address "0.0.0.0:9461" --auth-token-file "$WORK/token" > "$WORK/logs/captioner.log" 2>&1 &
-on learner "$VIPER" learner ppo --config "$WORK/run.yaml" --rank 0 > "$WORK/logs/learner.log" 2>&1 &
+ip netns exec "$PREFIX-learner" "$VIPER" learner ppo --config "$WORK/run.yaml" --rank 0 > "$WORK/logs/learner.log" 2>&1 &
 LEARNER=$!
 wait_for_port actor0 "${ADDRESS[captioner]}" 50471 120 "the captioning service"
 wait_for_port actor0 "${ADDRESS[learner]}" 50470 120 "the learner"
@@ -109,11 +111,11 @@ scrape_configs:
     static_configs: [{targets: ["${ADDRESS[actor0]}:9480", "${ADDRESS[actor1]}:9481", "${ADDRESS[actor2]}:9482"]}]
 YAML
 promtool check config "$WORK/prometheus.yml" > /dev/null
-on monitor prometheus --config.file="$WORK/prometheus.yml" --storage.tsdb.path="$WORK/prometheus-data" \
+ip netns exec "$PREFIX-monitor" prometheus --config.file="$WORK/prometheus.yml" --storage.tsdb.path="$WORK/prometheus-data" \
   --web.listen-address=0.0.0.0:9090 > "$WORK/logs/prometheus.log" 2>&1 &
 ACTORS=()
 for i in 0 1 2; do
-  on "actor$i" "$VIPER" actor --config "$WORK/run.yaml" --index "$i" > "$WORK/logs/actor-$i.log" 2>&1 &
+  ip netns exec "$PREFIX-actor$i" "$VIPER" actor --config "$WORK/run.yaml" --index "$i" > "$WORK/logs/actor-$i.log" 2>&1 &
   ACTORS+=($!)
 done
 PROMTOOL_FAILURES=0
@@ -125,44 +127,58 @@ check_endpoint() {  # host:port — promtool's lint of one /metrics page, fetche
 # The learner's page while it runs (it exits at the end).
 for _ in $(seq 1 1200); do grep -q "^update 1/" "$WORK/logs/learner.log" && break; sleep 0.2; done
 check_endpoint "${ADDRESS[learner]}:9470"
-# The run ends when the learner has made its updates; it must not take longer than a few minutes.
-# (Its output goes nowhere: a sleep holding ctest's pipe would keep the test open.)
-( sleep 480; kill -TERM $LEARNER ) > /dev/null 2>&1 & WATCHDOG=$!
-LEARNER_STATUS=0
-wait "$LEARNER" || LEARNER_STATUS=$?
-pkill -P "$WATCHDOG" 2> /dev/null || true
-kill "$WATCHDOG" 2> /dev/null || true
 check_metrics_and_dashboard() {
   local target failures=0
   for target in "${ADDRESS[captioner]}:9461" "${ADDRESS[actor0]}:9480" "${ADDRESS[actor1]}:9481" "${ADDRESS[actor2]}:9482"; do
     check_endpoint "$target"
   done
   [ "$PROMTOOL_FAILURES" = 0 ] || failures=1
-  sleep 3  # one more scrape of the actors and the captioner after the last update
   on monitor python3 - "$REPO/deploy/grafana/viper-rl.json" "http://127.0.0.1:9090" "$WORK/dashboard.json" <<'PY' || failures=1
 import json, sys, urllib.parse, urllib.request
 dashboard, prom, out = sys.argv[1:4]
 def get(path, **params):
     with urllib.request.urlopen(f"{prom}{path}?{urllib.parse.urlencode(params)}", timeout=10) as r:
         return json.load(r)
+import time
+end = time.time()
+start = end - 600
+def series(expr):  # over the run, as a dashboard draws it (the learner may have exited by now)
+    return get("/api/v1/query_range", query=expr, start=f"{start:.3f}", end=f"{end:.3f}", step="1")["data"]["result"]
 targets = get("/api/v1/targets")["data"]["activeTargets"]
-bad = [t for t in targets if t["lastError"]]
-print(f"multihost_test: Prometheus scrapes {len(targets)} targets; errors: {[(t['scrapeUrl'], t['lastError']) for t in bad if t['labels']['job'] != 'viper-learner'] or 'none'}")
+scraped = {r["metric"]["instance"] for r in series("up == 1")}
+never = sorted({t["labels"]["instance"] for t in targets} - scraped)
+print(f"multihost_test: Prometheus scraped {len(scraped)} of {len(targets)} targets successfully; never: {never or 'none'}")
 exprs = [(p["title"], t["expr"]) for p in json.load(open(dashboard))["panels"] for t in p.get("targets", [])]
 answered, empty = [], []
 for title, expr in exprs:
-    result = get("/api/v1/query", query=expr)["data"]["result"]
+    result = series(expr)
     (answered if result else empty).append({"panel": title, "expr": expr, "series": len(result)})
 json.dump({"answered": answered, "empty": empty}, open(out, "w"), indent=1)
 print(f"multihost_test: dashboard queries answered with a series: {len(answered)} of {len(exprs)}")
 for e in empty:
     print(f"multihost_test:   no series: {e['panel']}: {e['expr']}")
-sys.exit(1 if empty or len(targets) != 5 else 0)
+sys.exit(1 if empty or never or len(targets) != 5 else 0)
 PY
   return $failures
 }
+# The learner runs until stopped: at least 8 updates and 6 scrapes of it, then the dashboard's
+# queries over the run, as Grafana draws them, while every process still runs; then SIGTERM
+# (the learner checkpoints and exits 0) and the audit.
+learner_scrapes() {
+  on monitor curl -sf "http://127.0.0.1:9090/api/v1/query" --data-urlencode \
+    'query=count_over_time(up{job="viper-learner"}[10m])' 2> /dev/null |
+    python3 -c 'import json,sys; r=json.load(sys.stdin)["data"]["result"]; print(r[0]["value"][1] if r else 0)' 2> /dev/null || echo 0
+}
+for _ in $(seq 1 1500); do
+  if grep -q "^update 8/" "$WORK/logs/learner.log" && [ "$(learner_scrapes)" -ge 6 ]; then break; fi
+  kill -0 "$LEARNER" 2> /dev/null || break
+  sleep 0.2
+done
 METRICS_STATUS=0
 check_metrics_and_dashboard || METRICS_STATUS=1
+kill -TERM "$LEARNER" 2> /dev/null || true
+LEARNER_STATUS=0
+wait "$LEARNER" || LEARNER_STATUS=$?
 for pid in "${ACTORS[@]}"; do kill -TERM "$pid" 2> /dev/null || true; done
 for pid in "${ACTORS[@]}"; do wait "$pid" 2> /dev/null || true; done
 if [ "$LEARNER_STATUS" != 0 ]; then
@@ -171,14 +187,17 @@ if [ "$LEARNER_STATUS" != 0 ]; then
   exit 1
 fi
 [ "$METRICS_STATUS" = 0 ] || { echo "multihost_test: metrics or dashboard check failed (above)"; exit 1; }
-grep "^update 3/3" "$WORK/logs/learner.log" || { echo "multihost_test: the learner did not finish 3 updates"; exit 1; }
+UPDATES=$(sed -n 's/^learner: done at update \([0-9]*\).*/\1/p' "$WORK/logs/learner.log" | tail -1)
+[ "${UPDATES:-0}" -ge 8 ] || { echo "multihost_test: the learner stopped after ${UPDATES:-0} updates (< 8)"; tail -n 5 "$WORK/logs/learner.log"; exit 1; }
 "$VIPER" learner audit --run "$WORK/runs/multihost" | tee "$WORK/audit.json"
-python3 - "$WORK/runs/multihost/episodes_used.tsv" "$WORK/audit.json" <<'PY'
+python3 - "$WORK/runs/multihost/episodes_used.tsv" "$WORK/audit.json" "$UPDATES" <<'PY'
 import collections, json, sys
 rows = [l.rstrip("\n").split("\t") for l in open(sys.argv[1])]
+updates = int(sys.argv[3])
 used = collections.Counter(r[0] for r in rows if r[5] == "used")
-assert used == {"actor-0": 6, "actor-1": 6, "actor-2": 6}, f"episodes learned from per actor host: {dict(used)}"
+share = 2 * updates  # lockstep: 6 episodes per update, 2 from each actor host
+assert used == {"actor-0": share, "actor-1": share, "actor-2": share}, f"episodes learned from per actor host: {dict(used)}"
 a = json.load(open(sys.argv[2]))
-assert a["handed_out_twice"] == 0 and a["unknown"] == 0 and a["used"] == 18, a
-print(f"multihost_test: 3 updates from 3 actor hosts (6 episodes each) over the bridge; audit {a}")
+assert a["handed_out_twice"] == 0 and a["unknown"] == 0 and a["used"] == 3 * share, a
+print(f"multihost_test: {updates} updates from 3 actor hosts ({share} episodes each) over the bridge; audit {a}")
 PY
