@@ -15,7 +15,8 @@ int ActorIndex(const std::string& actor_id) {
   constexpr absl::string_view kPrefix = "actor-";
   if (!absl::StartsWith(actor_id, kPrefix)) return -1;
   const absl::string_view digits = absl::string_view(actor_id).substr(kPrefix.size());
-  if (digits.empty() || (digits.size() > 1 && digits[0] == '0')) return -1;  // one spelling per index
+  if (digits.empty() || (digits.size() > 1 && digits[0] == '0'))
+    return -1;  // one spelling per index
   int index = 0;
   if (!absl::SimpleAtoi(digits, &index) || index < 0) return -1;
   return index;

@@ -18,7 +18,8 @@ protocol::EpisodeId Id(const std::string& actor, uint64_t incarnation, uint64_t 
 TEST(ActorIndexTest, ReadsOnlyTheLauncherSpelling) {
   EXPECT_EQ(ActorIndex("actor-0"), 0);
   EXPECT_EQ(ActorIndex("actor-12"), 12);
-  for (const char* other : {"actor-", "actor-01", "actor--1", "actor-1x", "Actor-1", "learner", ""}) {
+  for (const char* other :
+       {"actor-", "actor-01", "actor--1", "actor-1x", "Actor-1", "learner", ""}) {
     EXPECT_EQ(ActorIndex(other), -1) << other;
   }
 }
