@@ -19,8 +19,6 @@
 #include "env/game.h"
 #include "env/service/env_batch.h"
 #include "env/service/env_source.h"
-#include "grpcpp/create_channel.h"
-#include "grpcpp/security/credentials.h"
 #include "models/core/device.h"
 
 namespace viper::actor {
@@ -192,11 +190,14 @@ Perception MakePerception(const config::RunConfig& c) {
   if (c.perception == "caption") {
     captioner_service::CaptionClientOptions co;
     co.auth_token = c.auth_token;
-    co.max_retries = 20;
-    co.deadline = absl::Seconds(120);
+    // A captioner restarting or a partition of minutes is waited out (the deadline bounds it);
+    // one attempt that hangs on a dead connection gives up after 20 s and tries again.
+    co.max_retries = 1000;
+    co.deadline = absl::Minutes(5);
+    co.attempt_timeout = absl::Seconds(20);
     p.caption_client = std::make_unique<captioner_service::CaptionClient>(
-        grpc::CreateChannel(absl::StrCat(c.captioner_host, ":", c.captioner_port),
-                            grpc::InsecureChannelCredentials()),
+        captioner_service::CreateCaptionChannel(
+            absl::StrCat(c.captioner_host, ":", c.captioner_port)),
         co);
     p.describer =
         agent::MakeServiceDescriber(p.caption_client.get(), captioner_service::CaptionSettings());

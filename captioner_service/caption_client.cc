@@ -16,6 +16,9 @@ absl::Status CaptionClientOptions::Validate() const {
   if (deadline <= absl::ZeroDuration()) {
     return absl::InvalidArgumentError("CaptionClientOptions.deadline must be positive");
   }
+  if (attempt_timeout <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("CaptionClientOptions.attempt_timeout must be positive");
+  }
   if (max_retries < 0) {
     return absl::InvalidArgumentError(
         absl::StrCat("CaptionClientOptions.max_retries must be >= 0, got ", max_retries));
@@ -60,6 +63,18 @@ std::shared_ptr<grpc::Channel> CreateCaptionChannel(const std::string& target,
                                                     int max_send_message_bytes) {
   grpc::ChannelArguments args;
   args.SetMaxSendMessageSize(max_send_message_bytes);
+  // Every address the name resolves to takes requests in turn: replicas behind one DNS name (a
+  // Kubernetes headless Service) share the load, and one that dies is dropped from the rotation.
+  args.SetServiceConfigJSON(R"({"loadBalancingConfig": [{"round_robin": {}}]})");
+  // Reconnect within 2 s of a captioner coming back (gRPC's default backoff grows to 120 s).
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 2000);
+  // A connection a partition left dead (packets dropped, no reset) is noticed within 15 s.
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 10000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 5000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  args.SetInt(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
   return grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
 }
 
@@ -91,12 +106,17 @@ grpc::Status CaptionClient::CallWithRetries(
   absl::Duration backoff = options_.initial_backoff;
   for (int tries = 0;; ++tries) {
     grpc::ClientContext context;
-    context.set_deadline(absl::ToChronoTime(deadline));
+    const absl::Time attempt_deadline = std::min(deadline, absl::Now() + options_.attempt_timeout);
+    context.set_deadline(absl::ToChronoTime(attempt_deadline));
     AttachBearerToken(&context, options_.auth_token);
     grpc::Status status = attempt(&context);
-    // Anything but UNAVAILABLE is an answer: retrying INVALID_ARGUMENT cannot help, and
-    // RESOURCE_EXHAUSTED / DEADLINE_EXCEEDED are the caller's to pace.
-    if (status.error_code() != grpc::StatusCode::UNAVAILABLE || tries >= options_.max_retries) {
+    // Anything but UNAVAILABLE, or an attempt that ran out of its own time while the call's
+    // remains, is an answer: retrying INVALID_ARGUMENT cannot help, and RESOURCE_EXHAUSTED /
+    // the call's DEADLINE_EXCEEDED are the caller's to pace.
+    const bool attempt_timed_out =
+        status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED && attempt_deadline < deadline;
+    if ((status.error_code() != grpc::StatusCode::UNAVAILABLE && !attempt_timed_out) ||
+        tries >= options_.max_retries) {
       return status;
     }
     const absl::Duration wait = Jitter(backoff);

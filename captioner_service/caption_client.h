@@ -29,7 +29,10 @@ struct CaptionClientOptions {
   std::string auth_token;  // non-empty: sent as "authorization: Bearer <token>"
   // For the whole Caption call, retries and backoff included.
   absl::Duration deadline = absl::Seconds(30);
-  int max_retries = 3;  // extra attempts after the first, only on UNAVAILABLE
+  // One attempt's limit: an attempt that runs out of it (a connection a partition left dead) is
+  // retried like UNAVAILABLE while the call's deadline allows.
+  absl::Duration attempt_timeout = absl::InfiniteDuration();
+  int max_retries = 3;  // extra attempts after the first, on UNAVAILABLE or an attempt timeout
   absl::Duration initial_backoff = absl::Milliseconds(50);
   absl::Duration max_backoff = absl::Seconds(2);
   double backoff_multiplier = 2.0;

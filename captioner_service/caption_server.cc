@@ -629,6 +629,9 @@ absl::StatusOr<std::unique_ptr<CaptionServer>> CaptionServer::Start(
   setup.max_send_message_bytes = options.max_send_message_bytes;
   setup.max_threads = options.max_threads;
   setup.quota_name = "viper-captioner";
+  // Clients ping every 10 s to find connections a partition left dead (CreateCaptionChannel).
+  setup.int_channel_args = {{GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 5000},
+                            {GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1}};
   VIPER_ASSIGN_OR_RETURN(StartedGrpcServer started, StartGrpcServer(setup));
   server->server_ = std::move(started.server);
   server->port_ = started.port;

@@ -20,7 +20,7 @@ install_debian_packages() {
     libgtest-dev libgmock-dev
     nlohmann-json3-dev libyaml-cpp-dev libpcre2-dev libsentencepiece-dev
     libcivetweb-dev xz-utils
-    iproute2 prometheus curl   # the multi-host test: hosts in network namespaces, a real Prometheus
+    iproute2 nftables prometheus curl   # the multi-host test: hosts in network namespaces, a real Prometheus
   )
   local missing=() p
   for p in "${packages[@]}"; do

@@ -117,6 +117,28 @@ TEST_F(CaptionClientTest, OnlyUnavailableIsRetried) {
   EXPECT_TRUE(sleeps_.empty());
 }
 
+TEST_F(CaptionClientTest, AnAttemptThatRunsOutOfItsOwnTimeIsRetried) {
+  // A connection a partition left dead hangs its attempt until the attempt's deadline; the call
+  // still has time, so it tries again (the call's own DEADLINE_EXCEEDED is not retried: above).
+  CaptionClientOptions options;
+  options.deadline = absl::Seconds(60);
+  options.attempt_timeout = absl::Seconds(2);
+  CaptionClient client = MakeClient(options);
+  std::chrono::system_clock::time_point first_deadline;
+  EXPECT_CALL(*stub_, Caption(_, _, _))
+      .WillOnce([&](grpc::ClientContext* context, const v1::CaptionRequest&, v1::CaptionResponse*) {
+        first_deadline = context->deadline();
+        return grpc::Status(grpc::StatusCode::DEADLINE_EXCEEDED, "Deadline Exceeded");
+      })
+      .WillOnce(DoAll(SetArgPointee<2>(Answer({"a red cube"})), Return(grpc::Status::OK)));
+  const auto start = std::chrono::system_clock::now();
+  absl::StatusOr<std::vector<CaptionResult>> out = client.Caption({Pixel(1)}, {});
+  ASSERT_TRUE(out.ok()) << out.status();
+  EXPECT_EQ((*out)[0].text, "a red cube");
+  EXPECT_LE(first_deadline - start, std::chrono::seconds(3));  // the attempt's, not the call's
+  EXPECT_EQ(sleeps_.size(), 1u);
+}
+
 TEST_F(CaptionClientTest, GivesUpAfterMaxRetriesWithTheLastError) {
   CaptionClientOptions options;
   options.max_retries = 3;
