@@ -5,6 +5,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
+#include "common/grpc/client_channel.h"
 #include "common/grpc/grpc_auth.h"
 #include "grpcpp/create_channel.h"
 #include "grpcpp/security/credentials.h"
@@ -66,15 +67,13 @@ std::shared_ptr<grpc::Channel> CreateCaptionChannel(const std::string& target,
   // Every address the name resolves to takes requests in turn: replicas behind one DNS name (a
   // Kubernetes headless Service) share the load, and one that dies is dropped from the rotation.
   args.SetServiceConfigJSON(R"({"loadBalancingConfig": [{"round_robin": {}}]})");
-  // Reconnect within 2 s of a captioner coming back (gRPC's default backoff grows to 120 s).
-  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
-  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
-  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 2000);
-  // A connection a partition left dead (packets dropped, no reset) is noticed within 15 s.
-  args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 10000);
-  args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 5000);
-  args.SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
-  args.SetInt(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
+  // Reconnect within 2 s of a captioner coming back; a connection a partition left dead (packets
+  // dropped, no reset) is noticed within 15 s, also while the actor waits for weights.
+  ClientChannelPolicy policy;
+  policy.keepalive_time = absl::Seconds(10);
+  policy.keepalive_timeout = absl::Seconds(5);
+  policy.ping_without_calls = true;
+  ApplyClientChannelPolicy(policy, &args);
   return grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
 }
 

@@ -1,6 +1,7 @@
 # What every gRPC service and client shares: the bearer-token check, the printable-token check and
-# the server start-up (listening port, message limits, channel arguments).
-add_library(viper_common_grpc grpc_auth.cc server_setup.cc)
+# the server start-up (listening port, message limits, channel arguments) and the client channels'
+# reconnect and keepalive policy.
+add_library(viper_common_grpc client_channel.cc grpc_auth.cc server_setup.cc)
 target_include_directories(viper_common_grpc PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(viper_common_grpc PUBLIC absl::status absl::statusor absl::strings
-  absl::str_format gRPC::grpc++)
+  absl::str_format absl::time gRPC::grpc++)

@@ -1,0 +1,18 @@
+#include "common/grpc/client_channel.h"
+
+namespace viper {
+
+void ApplyClientChannelPolicy(const ClientChannelPolicy& policy, grpc::ChannelArguments* args) {
+  args->SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args->SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+  args->SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS,
+               static_cast<int>(absl::ToInt64Milliseconds(policy.max_reconnect_backoff)));
+  args->SetInt(GRPC_ARG_KEEPALIVE_TIME_MS,
+               static_cast<int>(absl::ToInt64Milliseconds(policy.keepalive_time)));
+  args->SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS,
+               static_cast<int>(absl::ToInt64Milliseconds(policy.keepalive_timeout)));
+  if (policy.ping_without_calls) args->SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  args->SetInt(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
+}
+
+}  // namespace viper

@@ -1,0 +1,20 @@
+// Channel arguments every long-lived VIPER client channel shares: a quick reconnect once the
+// server is back (gRPC's default backoff grows to 120 s) and HTTP/2 keepalive pings, so that a
+// connection a partition or a vanished host left dead is noticed instead of hanging calls.
+#pragma once
+
+#include "absl/time/time.h"
+#include "grpcpp/support/channel_arguments.h"
+
+namespace viper {
+
+struct ClientChannelPolicy {
+  absl::Duration max_reconnect_backoff = absl::Seconds(2);
+  absl::Duration keepalive_time = absl::Seconds(30);  // the server must permit pings this often
+  absl::Duration keepalive_timeout = absl::Seconds(10);
+  bool ping_without_calls = false;  // also between calls (the server must permit that too)
+};
+
+void ApplyClientChannelPolicy(const ClientChannelPolicy& policy, grpc::ChannelArguments* args);
+
+}  // namespace viper
