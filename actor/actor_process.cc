@@ -271,6 +271,7 @@ class ActingLoop {
   absl::Status RunLockstep();
   std::optional<agent::GameRef> NextGameOfRound();
   bool BetweenLockstepSteps();
+  void CountSteps();  // the runner's new env steps into the steps counter
   // Applies the next version's weights once the learner publishes them (or returns on stop).
   absl::Status WaitForNextVersion();
 
@@ -318,9 +319,13 @@ std::optional<agent::GameRef> ActingLoop::NextGameOfRound() {
 }
 
 bool ActingLoop::BetweenLockstepSteps() {
+  CountSteps();
+  return !stopping();
+}
+
+void ActingLoop::CountSteps() {
   p_.metrics->steps->Get()->Increment(static_cast<double>(p_.runner->env_steps() - counted_steps_));
   counted_steps_ = p_.runner->env_steps();
-  return !stopping();
 }
 
 absl::Status ActingLoop::WaitForNextVersion() {
@@ -372,8 +377,7 @@ void ActingLoop::LogProgress() const {
 }
 
 bool ActingLoop::BetweenSteps() {
-  p_.metrics->steps->Get()->Increment(static_cast<double>(p_.runner->env_steps() - counted_steps_));
-  counted_steps_ = p_.runner->env_steps();
+  CountSteps();
   WaitForStepBudget();
   RefreshWeights();
   return !stopping();
