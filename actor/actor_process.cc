@@ -135,10 +135,16 @@ absl::StatusOr<std::unique_ptr<agent::Policy>> LoadPolicy(const config::RunConfi
 struct LearnerLink {
   using Log = std::function<void(absl::string_view)>;
 
-  LearnerLink(const config::RunConfig& c, const std::string& actor_id, const Log& log)
-      : channel(CreateLearnerChannel(absl::StrCat(c.learner_host, ":", c.learner_port))),
-        watcher(channel, WatcherOptions(c, actor_id, log)),
-        outbox(channel, OutboxOptions(c, log)) {}
+  LearnerLink(const config::RunConfig& c, const ChannelSecurity& security,
+              const std::string& actor_id, const Log& log)
+      : target(LearnerTarget(c)),
+        channel(CreateLearnerChannel(target, security)),
+        watcher(channel, WatcherOptions(c, security.DiagnoserFor(target), actor_id, log)),
+        outbox(channel, OutboxOptions(c, security.DiagnoserFor(target), log)) {}
+
+  static std::string LearnerTarget(const config::RunConfig& c) {
+    return absl::StrCat(c.learner_host, ":", c.learner_port);
+  }
 
   // Gives the queued episodes up to 10 s to be acknowledged, then ends both streams.
   void Close() {
@@ -147,22 +153,27 @@ struct LearnerLink {
     watcher.Stop();
   }
 
+  std::string target;
   std::shared_ptr<grpc::Channel> channel;
   WeightWatcher watcher;
   EpisodeOutbox outbox;
 
  private:
   static WeightWatcherOptions WatcherOptions(const config::RunConfig& c,
+                                             std::shared_ptr<TlsDiagnoser> diagnoser,
                                              const std::string& actor_id, const Log& log) {
     WeightWatcherOptions wo;
     wo.auth_token = c.auth_token;
+    wo.tls_diagnoser = std::move(diagnoser);
     wo.actor_id = actor_id;
     wo.log = log;
     return wo;
   }
-  static EpisodeOutboxOptions OutboxOptions(const config::RunConfig& c, const Log& log) {
+  static EpisodeOutboxOptions OutboxOptions(const config::RunConfig& c,
+                                            std::shared_ptr<TlsDiagnoser> diagnoser, const Log& log) {
     EpisodeOutboxOptions oo;
     oo.auth_token = c.auth_token;
+    oo.tls_diagnoser = std::move(diagnoser);
     oo.log = log;
     return oo;
   }
@@ -185,20 +196,23 @@ struct Perception {
   std::unique_ptr<agent::Describer> describer;
 };
 
-Perception MakePerception(const config::RunConfig& c) {
+std::string CaptionerTarget(const config::RunConfig& c) {
+  return absl::StrCat(c.captioner_host, ":", c.captioner_port);
+}
+
+Perception MakePerception(const config::RunConfig& c, const ChannelSecurity& security) {
   Perception p;
   if (c.perception == "caption") {
     captioner_service::CaptionClientOptions co;
     co.auth_token = c.auth_token;
+    co.tls_diagnoser = security.DiagnoserFor(CaptionerTarget(c));
     // A captioner restarting or a partition of minutes is waited out (the deadline bounds it);
     // one attempt that hangs on a dead connection gives up after 20 s and tries again.
     co.max_retries = 1000;
     co.deadline = absl::Minutes(5);
     co.attempt_timeout = absl::Seconds(20);
     p.caption_client = std::make_unique<captioner_service::CaptionClient>(
-        captioner_service::CreateCaptionChannel(
-            absl::StrCat(c.captioner_host, ":", c.captioner_port)),
-        co);
+        captioner_service::CreateCaptionChannel(CaptionerTarget(c), security), co);
     p.describer =
         agent::MakeServiceDescriber(p.caption_client.get(), captioner_service::CaptionSettings());
   } else if (c.perception == "text_oracle") {
@@ -426,12 +440,17 @@ absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) 
   VIPER_RETURN_IF_ERROR(RegisterMetrics(&metrics));
   VIPER_RETURN_IF_ERROR(ServeMetrics(c, o, &metrics));
   VIPER_ASSIGN_OR_RETURN(auto policy, LoadPolicy(c));
-  LearnerLink learner(
-      c, actor_id, [&](absl::string_view l) { SayProgress(o, absl::StrCat(actor_id, ": ", l)); });
+  // A certificate problem ends the actor at once, with its reason, instead of retrying forever.
+  VIPER_ASSIGN_OR_RETURN(const ChannelSecurity security, ChannelSecurity::Load(c.tls));
+  VIPER_RETURN_IF_ERROR(PreflightTls(LearnerLink::LearnerTarget(c), c.tls));
+  if (c.perception == "caption") VIPER_RETURN_IF_ERROR(PreflightTls(CaptionerTarget(c), c.tls));
+  LearnerLink learner(c, security, actor_id, [&](absl::string_view l) {
+    SayProgress(o, absl::StrCat(actor_id, ": ", l));
+  });
   VIPER_ASSIGN_OR_RETURN(auto first, WaitForFirstWeights(&learner.watcher, policy.get()));
   const int64_t version = first->version;
 
-  Perception perception = MakePerception(c);
+  Perception perception = MakePerception(c, security);
   TimedDescriber describer(perception.describer.get(), metrics.caption->Get());
   agent::PolicyChooser sampler(policy.get(), /*greedy=*/false, MixSeed(c.seed, incarnation));
   TimedChooser chooser(&sampler, metrics.scoring->Get());

@@ -44,13 +44,15 @@ void LogTo(const std::function<void(absl::string_view)>& log, absl::string_view 
 }  // namespace
 
 std::shared_ptr<grpc::Channel> CreateLearnerChannel(const std::string& target,
+                                                    const ChannelSecurity& security,
                                                     int max_receive_message_bytes) {
   grpc::ChannelArguments args;
+  security.ApplyTo(&args);
   args.SetMaxReceiveMessageSize(max_receive_message_bytes);
   // A weight stream is idle between versions (minutes); without pings a learner host that
   // vanished without closing the TCP connection would never be noticed.
   ApplyClientChannelPolicy(ClientChannelPolicy{}, &args);
-  return grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+  return grpc::CreateCustomChannel(target, security.credentials(), args);
 }
 
 absl::Status RetryOptions::Validate() const {
@@ -187,6 +189,12 @@ void EpisodeOutbox::SenderLoop() {
     if (!PrepareCall(&context, n)) return;
     v1::SubmitResponse response;
     const grpc::Status status = stub_->SubmitEpisodes(&context, request, &response);
+    // Outside mu_: a probe takes up to seconds. Only for the failures that are logged.
+    state.tls_reason.clear();
+    if (status.error_code() == grpc::StatusCode::UNAVAILABLE && options_.tls_diagnoser != nullptr &&
+        (state.failures_in_row == 0 || (state.failures_in_row + 1) % 20 == 0)) {
+      state.tls_reason = options_.tls_diagnoser->Explain();
+    }
     absl::Duration wait;
     {
       absl::MutexLock lock(&mu_);
@@ -315,7 +323,8 @@ absl::Duration EpisodeOutbox::CountFailedCall(const grpc::Status& status, size_t
   if (state->failures_in_row == 1 || state->failures_in_row % 20 == 0) {
     Log(absl::StrCat("SubmitEpisodes failed (", state->failures_in_row, " in a row, ",
                      queue_.size(), " episodes queued): code ",
-                     static_cast<int>(status.error_code()), " ", status.error_message()));
+                     static_cast<int>(status.error_code()), " ", status.error_message(),
+                     state->tls_reason.empty() ? "" : absl::StrCat("; ", state->tls_reason)));
   }
   const absl::Duration wait = state->backoff;
   state->backoff =
@@ -457,6 +466,11 @@ void WeightWatcher::StreamLoop() {
       in_flight_ = nullptr;
       if (stopping_) return;
       ++counters_.stream_errors;
+    }
+    if (status.error_code() == grpc::StatusCode::UNAVAILABLE && options_.tls_diagnoser != nullptr) {
+      if (std::string reason = options_.tls_diagnoser->Explain(); !reason.empty()) {
+        problem = std::move(reason);
+      }
     }
     Log(absl::StrCat("weights stream ended (",
                      problem.empty() ? absl::StrCat("code ", static_cast<int>(status.error_code()),

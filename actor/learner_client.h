@@ -24,6 +24,7 @@
 #include <thread>
 #include <vector>
 
+#include "common/grpc/tls.h"
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -38,11 +39,13 @@
 
 namespace viper::actor {
 
-// An insecure channel to the learner: reconnects quickly after a restart (gRPC's default reconnect
-// backoff grows to two minutes) and pings idle weight streams so a vanished learner is noticed.
-// Accepts messages up to `max_receive_message_bytes` (weight chunks are at most 1 MiB).
-std::shared_ptr<grpc::Channel> CreateLearnerChannel(const std::string& target,
-                                                    int max_receive_message_bytes = 4 << 20);
+// A channel to the learner (TLS per `security`): reconnects quickly after a restart (gRPC's
+// default reconnect backoff grows to two minutes) and pings idle weight streams so a vanished
+// learner is noticed. Accepts messages up to `max_receive_message_bytes` (weight chunks are at
+// most 1 MiB).
+std::shared_ptr<grpc::Channel> CreateLearnerChannel(
+    const std::string& target, const ChannelSecurity& security = ChannelSecurity::Plaintext(),
+    int max_receive_message_bytes = 4 << 20);
 
 struct RetryOptions {
   absl::Duration initial_backoff = absl::Milliseconds(50);
@@ -57,6 +60,9 @@ struct RetryOptions {
 
 struct EpisodeOutboxOptions {
   std::string auth_token;  // non-empty: sent as "authorization: Bearer <token>"
+  // Asked why a call failed UNAVAILABLE (first failure of a streak, then every 20th); its answer
+  // goes into the log line. Null: not asked.
+  std::shared_ptr<TlsDiagnoser> tls_diagnoser;
   // Unacknowledged episodes held at most; Push waits for room or fails (see Push).
   size_t max_episodes = 256;
   size_t max_batch_episodes = 32;  // per SubmitEpisodes call
@@ -116,6 +122,7 @@ class EpisodeOutbox {
     absl::Duration backoff;  // the wait before the next retry
     size_t batch_limit = 0;  // episodes per call; halved when the learner refuses a batch
     int failures_in_row = 0;
+    std::string tls_reason;  // of the last failed call, when TLS explains it
   };
 
   // One call per turn: wait for episodes, build a request, send it, handle the acks or the error,
@@ -173,6 +180,7 @@ class EpisodeOutbox {
 
 struct WeightWatcherOptions {
   std::string auth_token;
+  std::shared_ptr<TlsDiagnoser> tls_diagnoser;  // asked why a stream failed UNAVAILABLE; may be null
   std::string actor_id;       // optional, sent for the learner's logs
   int64_t have_version = -1;  // the version the actor starts with (-1: none)
   RetryOptions retry;

@@ -4,9 +4,11 @@ add_library(viper_bench
   bench_captioner.cc
   bench_commands.cc
   bench_florence.cc
+  bench_intake.cc
   bench_scorer.cc
   bench_system.cc
   caption_load_test.cc
+  mistral_lora.cc
 )
 target_include_directories(viper_bench PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(viper_bench PUBLIC viper_cli_flags viper_supervisor viper_learner viper_agent

@@ -23,6 +23,7 @@ int BenchScorer(const Args& args);     // the action scorer (naive, shared-prefi
 int BenchFlorence(const Args& args);   // Florence-2-shaped captioning at several batch sizes
 int BenchCaptioner(const Args& args);  // the trained captioner in process and through the service
 int CaptionLoadTest(const Args& args); // the caption service under many concurrent clients
-int BenchSystem(const Args& args);     // a whole local cluster run: episodes/s, update times, RSS
+int BenchSystem(const Args& args);
+int BenchIntake(const Args& args);     // many synthetic actors and watchers against one learner process     // a whole local cluster run: episodes/s, update times, RSS
 
 }  // namespace viper::bench

@@ -18,6 +18,7 @@
 #include "absl/strings/str_split.h"
 #include "actor/learner_client.h"
 #include "bench/bench_commands.h"
+#include "bench/mistral_lora.h"
 #include "supervisor/process.h"
 #include "common/file_io.h"
 #include "common/status_macros.h"
@@ -29,29 +30,6 @@
 namespace viper::bench {
 
 namespace {
-
-// Mistral-7B: 32 layers, hidden 4096, 8 KV heads of 128 -> k/v project to 1024.
-protocol::WeightSet Mistral7bLora(int64_t version, int r) {
-  protocol::WeightSet set;
-  set.version = version;
-  auto add = [&](const std::string& name, int64_t rows, int64_t cols) {
-    protocol::WeightTensor t;
-    t.name = name;
-    t.dtype = "F32";
-    t.shape = {rows, cols};
-    t.bytes.assign(static_cast<size_t>(rows * cols * 4), static_cast<char>(version & 0x7f));
-    set.tensors.push_back(std::move(t));
-  };
-  for (int l = 0; l < 32; ++l) {
-    for (const auto& [proj, out] : std::vector<std::pair<std::string, int64_t>>{
-             {"q_proj", 4096}, {"k_proj", 1024}, {"v_proj", 1024}, {"o_proj", 4096}}) {
-      const std::string base = absl::StrCat("base_model.model.model.layers.", l, ".self_attn.", proj);
-      add(base + ".lora_A.weight", r, 4096);
-      add(base + ".lora_B.weight", out, r);
-    }
-  }
-  return set;
-}
 
 absl::StatusOr<nlohmann::json> BenchBroadcast(int watchers, int versions) {
   const std::string dir = (std::filesystem::temp_directory_path() / absl::StrCat("viper-bench-", getpid())).string();

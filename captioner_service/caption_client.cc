@@ -61,8 +61,10 @@ v1::CaptionRequest MakeCaptionRequest(const std::vector<Image>& images,
 }
 
 std::shared_ptr<grpc::Channel> CreateCaptionChannel(const std::string& target,
+                                                    const ChannelSecurity& security,
                                                     int max_send_message_bytes) {
   grpc::ChannelArguments args;
+  security.ApplyTo(&args);
   args.SetMaxSendMessageSize(max_send_message_bytes);
   // Every address the name resolves to takes requests in turn: replicas behind one DNS name (a
   // Kubernetes headless Service) share the load, and one that dies is dropped from the rotation.
@@ -74,7 +76,7 @@ std::shared_ptr<grpc::Channel> CreateCaptionChannel(const std::string& target,
   policy.keepalive_timeout = absl::Seconds(5);
   policy.ping_without_calls = true;
   ApplyClientChannelPolicy(policy, &args);
-  return grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+  return grpc::CreateCustomChannel(target, security.credentials(), args);
 }
 
 CaptionClient::CaptionClient(std::shared_ptr<grpc::ChannelInterface> channel,
@@ -117,6 +119,13 @@ grpc::Status CaptionClient::CallWithRetries(
     if ((status.error_code() != grpc::StatusCode::UNAVAILABLE && !attempt_timed_out) ||
         tries >= options_.max_retries) {
       return status;
+    }
+    if (status.error_code() == grpc::StatusCode::UNAVAILABLE && options_.tls_diagnoser != nullptr) {
+      const std::string reason = options_.tls_diagnoser->Explain();
+      if (!reason.empty()) {
+        return grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                            absl::StrCat(reason, " [gRPC: ", status.error_message(), "]"));
+      }
     }
     const absl::Duration wait = Jitter(backoff);
     if (absl::Now() + wait >= deadline) return status;

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "common/grpc/tls.h"
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -40,6 +41,9 @@ struct CaptionClientOptions {
   // not come back together.
   uint64_t jitter_seed = 0;                   // 0: seeded from std::random_device
   std::function<void(absl::Duration)> sleep;  // empty: absl::SleepFor; tests record waits
+  // Names the TLS problem when an attempt fails UNAVAILABLE because of one; the call then ends
+  // with FAILED_PRECONDITION instead of retrying. Null: not asked.
+  std::shared_ptr<TlsDiagnoser> tls_diagnoser;
 
   absl::Status Validate() const;
 };
@@ -86,9 +90,10 @@ v1::CaptionRequest MakeCaptionRequest(const std::vector<Image>& images,
 // grpc::Status -> absl::Status with the same code and message.
 absl::Status FromGrpcStatus(const grpc::Status& status);
 
-// An insecure channel whose send limit fits big frame batches (gRPC's default is unlimited for
-// sends but 4 MiB for receives; captions are small).
-std::shared_ptr<grpc::Channel> CreateCaptionChannel(const std::string& target,
-                                                    int max_send_message_bytes = 64 << 20);
+// A channel (TLS per `security`) whose send limit fits big frame batches (gRPC's default is
+// unlimited for sends but 4 MiB for receives; captions are small).
+std::shared_ptr<grpc::Channel> CreateCaptionChannel(
+    const std::string& target, const ChannelSecurity& security = ChannelSecurity::Plaintext(),
+    int max_send_message_bytes = 64 << 20);
 
 }  // namespace viper::captioner_service

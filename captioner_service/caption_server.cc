@@ -623,7 +623,9 @@ absl::StatusOr<std::unique_ptr<CaptionServer>> CaptionServer::Start(
   server->service_ = std::make_unique<CaptionService>(options, std::move(captioner), metrics);
 
   GrpcServerSetup setup;
+  setup.name = "captioner";
   setup.address = options.address;
+  setup.tls = options.tls;
   setup.services = {server->service_.get()};
   setup.max_receive_message_bytes = options.max_receive_message_bytes;
   setup.max_send_message_bytes = options.max_send_message_bytes;

@@ -20,6 +20,7 @@
 #include <thread>
 #include <vector>
 
+#include "common/tls_options.h"
 #include "absl/base/thread_annotations.h"
 #include "absl/container/flat_hash_map.h"
 #include "absl/status/status.h"
@@ -48,6 +49,7 @@ struct CaptionServerOptions {
   // Where the metrics live; null: the server makes its own registry (see metrics_registry()).
   MetricsRegistry* metrics_registry = nullptr;
   std::string auth_token;  // non-empty: calls need metadata "authorization: Bearer <token>"
+  TlsOptions tls;          // off: plaintext
 
   int max_batch = 16;                               // images per Captioner::Caption call
   absl::Duration max_wait = absl::Milliseconds(3);  // after the oldest queued image

@@ -13,6 +13,7 @@ add_executable(viper
   env_serve_command.cc
   expert_command.cc
   explain_command.cc
+  health_command.cc
   run_commands.cc
 )
 target_link_libraries(viper PRIVATE -Wl,--no-as-needed protobuf::libprotobuf -Wl,--as-needed viper_bench

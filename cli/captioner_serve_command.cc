@@ -26,12 +26,16 @@ int CaptionerServe(const Args& args) {
   p.AddString("auth-token-file", "", "file holding the shared bearer token");
   p.AddString("device", "cpu", "cpu, cuda or cuda:N (the model runs there)");
   AddCaptionServerFlags(p);
+  AddTlsFlags(p, /*client=*/false);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   auto options = CaptionServerOptionsFromFlags(p);
   if (!options.ok()) return Fail(options.status());
   options->address = absl::StrCat(p.GetString("address"), ":", p.GetInt("port"));
   options->metrics_address = p.GetString("metrics-address");
+  absl::StatusOr<TlsOptions> tls = TlsOptionsFromFlags(p, /*client=*/false);
+  if (!tls.ok()) return Fail(tls.status());
+  options->tls = *std::move(tls);
   if (!p.GetString("auth-token-file").empty()) {
     std::ifstream in(p.GetString("auth-token-file"));
     std::string token;

@@ -28,6 +28,7 @@ int LearnerBc(const Args& args);
 int Eval(const Args& args);
 int LearnerPpo(const Args& args);
 int LearnerAudit(const Args& args);
+int Health(const Args& args);
 int Actor(const Args& args);
 int Cluster(const Args& args);
 int Explain(const Args& args);

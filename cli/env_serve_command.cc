@@ -63,6 +63,10 @@ int ExecAlfworldService(const ArgParser& p, const std::string& address, int64_t 
     argv.push_back("--port-file");
     argv.push_back(p.GetString("port-file"));
   }
+  for (const char* flag : {"tls-ca-file", "tls-cert-file", "tls-key-file"}) {
+    if (!p.GetString(flag).empty()) argv.insert(argv.end(), {absl::StrCat("--", flag), p.GetString(flag)});
+  }
+  if (p.GetBool("tls-mutual")) argv.push_back("--tls-mutual");
   std::vector<char*> raw;
   for (std::string& a : argv) raw.push_back(a.data());
   raw.push_back(nullptr);
@@ -87,6 +91,7 @@ int EnvServe(const Args& args) {
               "builtin (this process's engine) or alfworld (ALFWorld's own engine, a Python process)");
   p.AddString("data", "", "alfworld: the ALFWorld data folder (holding json_2.1.1/<split>/)");
   p.AddString("port-file", "", "write the bound port to this file once listening");
+  AddTlsFlags(p, /*client=*/false);
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   const int64_t port = p.GetInt("port");
@@ -115,6 +120,9 @@ int EnvServe(const Args& args) {
     if (!token.ok()) return Fail(token.status());
     options.auth_token = *std::move(token);
   }
+  absl::StatusOr<TlsOptions> tls = TlsOptionsFromFlags(p, /*client=*/false);
+  if (!tls.ok()) return Fail(tls.status());
+  options.tls = *std::move(tls);
   if (absl::Status s = options.Validate(); !s.ok()) return Fail(s);
 
   // Blocked before gRPC starts its threads, so they inherit the mask and only sigwait sees them.

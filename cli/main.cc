@@ -43,10 +43,12 @@ const std::vector<Subcommand>& Subcommands() {
       {{"learner", "audit"}, "check a run's episode ledger: every acknowledged episode used at most once", LearnerAudit},
       {{"actor"}, "one actor process (envs + captions + local policy + episode outbox)", Actor},
       {{"cluster"}, "run captioner, learner ranks and actors as local processes", Cluster},
+      {{"health"}, "call a learner's, captioner's or env service's Health RPC (TLS and token as a client)", Health},
       {{"bench", "system"}, "cluster env steps/s with 1/2/4 actors; Mistral-7B-sized LoRA broadcast to 8 actors", bench::BenchSystem},
       {{"eval"}, "success per task type (the paper's Table 1) for a checkpoint and baselines", Eval},
       {{"curves"}, "learning curves (BC epochs, PPO updates) as one PNG", Curves},
       {{"explain"}, "integrated-gradients explanations of an episode (HTML report) or --eval localisation scores", Explain},
+      {{"bench", "intake"}, "1..256 synthetic actors and weight watchers against one learner process", bench::BenchIntake},
       {{"bench", "captioner-load"}, "concurrent clients against a CaptionerService: statuses, latency, RSS", bench::CaptionLoadTest},
   };
   return *kCommands;

@@ -135,6 +135,19 @@ absl::Status WriteAllAt(int fd, absl::string_view data, int64_t offset, const st
   return WriteLoop(fd, data, offset, path);
 }
 
+absl::Status AppendWhole(const std::string& path, absl::string_view text) {
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_CLOEXEC, 0644);
+  if (fd < 0) return absl::ErrnoToStatus(errno, absl::StrCat("cannot open ", path));
+  const off_t end = ::lseek(fd, 0, SEEK_END);
+  absl::Status s = end < 0 ? absl::ErrnoToStatus(errno, absl::StrCat("cannot seek ", path))
+                           : WriteAllAt(fd, text, end, path);
+  if (!s.ok() && end >= 0 && ::ftruncate(fd, end) != 0) {
+    s = absl::DataLossError(absl::StrCat(s.message(), "; and cutting ", path, " back failed: ", strerror(errno)));
+  }
+  ::close(fd);
+  return s;
+}
+
 int SyncPath(const std::string& path, bool directory, bool* open_failed) {
   if (open_failed != nullptr) *open_failed = false;
   const int fd = ::open(path.c_str(),

@@ -43,6 +43,11 @@ absl::Status WriteAll(int fd, absl::string_view data, const std::string& path);
 // The same at byte `offset` of the file (pwrite: the file position does not move).
 absl::Status WriteAllAt(int fd, absl::string_view data, int64_t offset, const std::string& path);
 
+// Appends all of `text` to `path` (created when missing) or nothing: a write that fails part-way
+// (a full disk) is cut back to the old end, so the file never ends in half a line. The error is
+// the errno's (ENOSPC: RESOURCE_EXHAUSTED) with "cannot write <path>".
+absl::Status AppendWhole(const std::string& path, absl::string_view text);
+
 // Opens `path` read-only (as a folder when `directory`), fsyncs it and closes it: what makes a
 // written file durable, or a folder's entries (a file created or renamed in it). Returns 0, or the
 // errno of the step that failed; *open_failed (when not null) says whether that was the open.

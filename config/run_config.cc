@@ -171,7 +171,7 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
     if (!root.IsMap()) return absl::InvalidArgumentError(absl::StrCat(source, ": the top level must be a mapping"));
     for (const auto& section : root) {
       const std::string name = section.first.as<std::string>();
-      if (name == "env") continue;  // LoadEnvOptions reads it
+      if (name == "env" || name == "tls") continue;  // ParseEnvOptions reads them
       auto it = sections.find(name);
       if (it == sections.end()) return absl::InvalidArgumentError(absl::StrCat(source, ": unknown section \"", name, "\""));
       if (!section.second.IsMap()) return absl::InvalidArgumentError(absl::StrCat(source, ": ", name, " must be a mapping"));
@@ -188,6 +188,7 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
     }
   }
   VIPER_ASSIGN_OR_RETURN(c.env, env::ParseEnvOptions(text, source));
+  c.tls = c.env.source.tls;
   if (c.auth_token.empty()) {
     if (const char* t = std::getenv("VIPER_AUTH_TOKEN"); t != nullptr) c.auth_token = t;
   }

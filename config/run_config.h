@@ -6,6 +6,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "common/tls_options.h"
 #include "env/env_options.h"
 #include "config/ppo_options.h"
 #include "nlohmann/json.hpp"
@@ -21,6 +22,9 @@ struct RunConfig {
   // Host every server of a process listens on (gRPC and /metrics): 127.0.0.1 keeps a local run
   // private; 0.0.0.0 (or the pod's address) when actors and learners run on different machines.
   std::string bind_host = "127.0.0.1";
+  // tls: (top-level section; see common/tls_options.h): every gRPC server of the run serves with
+  // it and every client verifies with it. Off (no ca_file): plaintext, for loopback development.
+  TlsOptions tls;
   // policy:
   std::string policy_base;       // Hugging Face folder of the base model
   std::string policy_init;       // checkpoint (adapter + value head) to start from; may be empty

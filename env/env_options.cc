@@ -62,6 +62,9 @@ absl::StatusOr<EnvOptions> ParseEnvOptions(absl::string_view yaml_text, absl::st
   }
   if (!root || root.IsNull()) return options;
   if (!root.IsMap()) return absl::InvalidArgumentError(absl::StrCat(source, ": top level must be a mapping"));
+  absl::StatusOr<TlsOptions> tls = ParseTlsSection(root, source);
+  if (!tls.ok()) return tls.status();
+  options.source.tls = *std::move(tls);
   const YAML::Node env = root["env"];
   if (!env) return options;
   if (!env.IsMap()) return absl::InvalidArgumentError(absl::StrCat(source, ": 'env' must be a mapping"));

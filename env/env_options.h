@@ -1,6 +1,7 @@
 // Options of one household environment instance, settable from YAML (`env:` section) and flags.
 #pragma once
 
+#include "common/tls_options.h"
 #include "absl/strings/string_view.h"
 #include <cstdint>
 #include <string>
@@ -27,6 +28,7 @@ struct EnvSource {
   std::string address;          // host:port of an EnvService; empty: in-process / started here
   std::string data;             // alfworld: the ALFWorld data folder ($ALFWORLD_DATA)
   std::string auth_token_file;  // bearer token for the service (first line)
+  TlsOptions tls;               // the config's top-level tls: section, for a service at `address`
 
   // builtin + data: real ALFWorld game files played in this process by the built-in engine.
   bool remote() const { return backend != EnvBackend::kBuiltin || !address.empty(); }

@@ -1,11 +1,15 @@
 #include "learner/checkpoint.h"
 
+#include <signal.h>
 #include <unistd.h>
+
+#include <cerrno>
 
 #include <algorithm>
 #include <set>
 #include <filesystem>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
@@ -74,6 +78,14 @@ absl::Status WriteCheckpoint(const std::string& root, const LearnerState& state,
   fs::remove_all(tmp, ec);
   fs::create_directories(tmp, ec);
   if (ec) return absl::InternalError(absl::StrCat("cannot create ", tmp.string(), ": ", ec.message()));
+  // A write that fails (a full disk) leaves no half-written folder behind.
+  struct RemoveUnlessRenamed {
+    fs::path dir;
+    ~RemoveUnlessRenamed() {
+      std::error_code ignored;
+      if (!dir.empty()) fs::remove_all(dir, ignored);
+    }
+  } cleanup{tmp};
 
   VIPER_RETURN_IF_ERROR(policy.SaveAdapter(tmp.string()));
   {
@@ -99,11 +111,29 @@ absl::Status WriteCheckpoint(const std::string& root, const LearnerState& state,
   fs::remove_all(final_dir, ec);  // a same-numbered leftover from before a crash
   fs::rename(tmp, final_dir, ec);
   if (ec) return absl::InternalError(absl::StrCat("cannot rename ", tmp.string(), ": ", ec.message()));
+  cleanup.dir.clear();
   VIPER_RETURN_IF_ERROR(FsyncPath(root, true));
 
   auto all = CompleteCheckpoints(root);
   for (size_t i = 0; keep_last > 0 && i + keep_last < all.size(); ++i) fs::remove_all(all[i], ec);
   return absl::OkStatus();
+}
+
+std::vector<std::string> RemoveAbandonedCheckpoints(const std::string& root) {
+  std::vector<std::string> removed;
+  std::error_code ec;
+  if (!fs::is_directory(root, ec)) return removed;
+  for (const auto& e : fs::directory_iterator(root, ec)) {
+    const std::string name = e.path().filename().string();
+    if (name.rfind(absl::StrCat(".tmp-", kPrefix), 0) != 0) continue;
+    const size_t dash = name.rfind('-');
+    int pid = 0;
+    if (!absl::SimpleAtoi(name.substr(dash + 1), &pid) || pid <= 0) continue;
+    if (::kill(pid, 0) == 0 || errno != ESRCH) continue;  // its writer still runs
+    fs::remove_all(e.path(), ec);
+    removed.push_back(name);
+  }
+  return removed;
 }
 
 std::optional<std::string> LatestCheckpoint(const std::string& root) {

@@ -28,6 +28,10 @@ struct LearnerState {
 absl::Status WriteCheckpoint(const std::string& root, const LearnerState& state, const agent::Policy& policy,
                              torch::optim::Optimizer& optimizer, const nlohmann::json& config, int keep_last);
 
+// Removes the unfinished checkpoint folders (.tmp-ckpt-<n>-<pid>) of learner processes that no
+// longer run (killed mid-write); returns their names.
+std::vector<std::string> RemoveAbandonedCheckpoints(const std::string& root);
+
 // The newest complete checkpoint folder under `root`, if any.
 std::optional<std::string> LatestCheckpoint(const std::string& root);
 

@@ -17,6 +17,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "agent/policy.h"
@@ -280,7 +281,10 @@ class LearnerLoop {
   std::string LedgerLine(const protocol::Episode& e, const char* outcome) const;
   absl::StatusOr<UpdateRecord> Update(const Batch& batch);
   absl::Status Publish(const Batch& batch, UpdateRecord* r);
-  void Record(const Batch& batch, const UpdateRecord& r);
+  absl::Status Record(const Batch& batch, const UpdateRecord& r);
+  // Runs `write` until it succeeds. A full disk is waited out (the intake refuses episodes
+  // meanwhile, so actors keep theirs) and said once; any other error, or a stop, is returned.
+  absl::Status UntilWritten(absl::string_view what, const std::function<absl::Status()>& write);
   absl::Status MaybeCheckpoint();
   absl::Status Checkpoint(uint64_t wal_offset);
   absl::Status Finish();
@@ -304,14 +308,13 @@ class LearnerLoop {
   nlohmann::json fingerprint_;
   LearnerState state_;
 
-  std::ofstream ledger_;
   MetricsRegistry registry_;
   LearnerMetrics metrics_;
   std::unique_ptr<learner::EpisodeIntake> intake_;
   learner::WeightPublisher publisher_;
   std::unique_ptr<learner::LearnerServer> server_;
   std::unique_ptr<MetricsHttpServer> http_;
-  std::ofstream csv_;
+  std::string csv_path_;
 
   Clock::time_point collect_start_;  // of the current collect + update cycle
   int64_t last_checkpoint_ = 0;      // the update the newest checkpoint holds
@@ -355,6 +358,9 @@ absl::Status LearnerLoop::JoinRanks(CollectiveBackend backend) {
 
 absl::Status LearnerLoop::Resume() {
   fingerprint_ = c_.TrainingFingerprint();
+  for (const std::string& name : RemoveAbandonedCheckpoints(ckpt_root_)) {
+    Say(absl::StrCat("learner: removed the unfinished checkpoint ", name, " of a learner that no longer runs"));
+  }
   if (auto latest = LatestCheckpoint(ckpt_root_); latest.has_value()) {
     VIPER_ASSIGN_OR_RETURN(
         state_, ReadCheckpoint(*latest, policy_.get(), &trainer_->optimizer(), fingerprint_));
@@ -384,9 +390,7 @@ absl::Status LearnerLoop::OpenLedger() {
   if (fs::exists(ledger_path_)) {
     fs::resize_file(ledger_path_, std::min<uint64_t>(ledger_bytes, fs::file_size(ledger_path_)));
   }
-  ledger_.open(ledger_path_, std::ios::app);
-  if (!ledger_) return absl::InternalError(absl::StrCat("cannot open ", ledger_path_.string()));
-  return absl::OkStatus();
+  return AppendWhole(ledger_path_.string(), "");  // creates it; says so when it cannot
 }
 
 absl::Status LearnerLoop::StartServing() {
@@ -401,6 +405,7 @@ absl::Status LearnerLoop::StartServing() {
   learner::LearnerServerOptions so;
   so.address = absl::StrCat(c_.bind_host, ":", c_.learner_port);
   so.auth_token = c_.auth_token;
+  so.tls = c_.tls;
   so.intake = intake_.get();
   so.publisher = &publisher_;
   VIPER_ASSIGN_OR_RETURN(server_, learner::StartLearnerServer(so));
@@ -448,15 +453,18 @@ bool LearnerLoop::IsLostVersion(int64_t version) const {
 absl::Status LearnerLoop::PublishVersion(protocol::WeightSet weights) {
   weights.oldest_usable_version =
       std::max(weights.version - c_.max_policy_lag, CounterValue("oldest_usable_version"));
-  VIPER_RETURN_IF_ERROR(WriteFileAtomically((run_dir_ / kPublishedVersionFile).string(),
-                                            absl::StrCat(weights.version, "\n")));
+  const std::string published = absl::StrCat(weights.version, "\n");
+  VIPER_RETURN_IF_ERROR(UntilWritten("the published version", [&] {
+    return WriteFileAtomically((run_dir_ / kPublishedVersionFile).string(), published);
+  }));
   return publisher_.Publish(std::move(weights));
 }
 
 absl::Status LearnerLoop::OpenCsv() {
   std::string note;
-  VIPER_ASSIGN_OR_RETURN(csv_,
-                         OpenMetricsCsv((run_dir_ / "metrics.csv").string(), CsvHeader(), &note));
+  csv_path_ = (run_dir_ / "metrics.csv").string();
+  // Checks (or writes) the header; rows are then appended whole (UntilWritten + AppendWhole).
+  VIPER_ASSIGN_OR_RETURN(std::ofstream header, OpenMetricsCsv(csv_path_, CsvHeader(), &note));
   if (!note.empty()) Say(absl::StrCat("learner: ", note));
   return absl::OkStatus();
 }
@@ -474,7 +482,7 @@ absl::Status LearnerLoop::Train() {
     }
     VIPER_ASSIGN_OR_RETURN(UpdateRecord record, Update(batch));
     VIPER_RETURN_IF_ERROR(Publish(batch, &record));
-    Record(batch, record);
+    VIPER_RETURN_IF_ERROR(Record(batch, record));
     VIPER_RETURN_IF_ERROR(MaybeCheckpoint());
   }
   return Finish();
@@ -589,23 +597,44 @@ absl::Status LearnerLoop::Publish(const Batch& batch, UpdateRecord* r) {
   protocol::WeightSet weights = agent::ExportWeights(*policy_, state_.policy_version);
   for (const auto& t : weights.tensors) r->weight_bytes += static_cast<int64_t>(t.bytes.size());
   VIPER_RETURN_IF_ERROR(PublishVersion(std::move(weights)));
-  for (const auto& l : batch.ledger_lines) ledger_ << l;
-  ledger_.flush();
+  const std::string lines = absl::StrJoin(batch.ledger_lines, "");
+  VIPER_RETURN_IF_ERROR(UntilWritten("the episode ledger", [&] { return AppendWhole(ledger_path_.string(), lines); }));
   r->unix_time =
       std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
   return absl::OkStatus();
 }
 
-void LearnerLoop::Record(const Batch& batch, const UpdateRecord& r) {
+absl::Status LearnerLoop::UntilWritten(absl::string_view what, const std::function<absl::Status()>& write) {
+  bool waiting = false;
+  while (true) {
+    absl::Status s = write();
+    if (s.ok()) {
+      if (waiting) Say(absl::StrCat("learner: space again; ", what, " written"));
+      return s;
+    }
+    std::error_code ec;
+    const bool full = absl::IsResourceExhausted(s) || absl::StrContains(s.message(), "No space left") ||
+                      fs::space(run_dir_, ec).available < (64 << 10);
+    if (!full || Stopping()) return s;
+    if (!waiting) {
+      Say(absl::StrCat("learner: the disk of ", run_dir_.string(), " is full (", s.message(), "); ", what,
+                       " waits for space, retried every 2 s; episodes are refused until then"));
+      waiting = true;
+    }
+    absl::SleepFor(absl::Seconds(2));
+  }
+}
+
+absl::Status LearnerLoop::Record(const Batch& batch, const UpdateRecord& r) {
   for (const auto& e : batch.episodes) {
     metrics_.episodes_by_task->WithLabels({e.task_type, e.won ? "true" : "false"})->Increment();
   }
   Bump("episodes_used", r.episodes);
   Bump("env_steps", r.env_steps);
   RecordMetrics(r, metrics_);
-  csv_ << CsvRow(r);
-  csv_.flush();
+  VIPER_RETURN_IF_ERROR(UntilWritten("metrics.csv", [&] { return AppendWhole(csv_path_, CsvRow(r)); }));
   Say(ProgressLine(r, c_.updates));
+  return absl::OkStatus();
 }
 
 absl::Status LearnerLoop::MaybeCheckpoint() {
@@ -615,11 +644,11 @@ absl::Status LearnerLoop::MaybeCheckpoint() {
 
 // `wal_offset`: where the episode log is read from again on resume.
 absl::Status LearnerLoop::Checkpoint(uint64_t wal_offset) {
-  ledger_.flush();
   state_.wal_consumed_offset = wal_offset;
   state_.counters["ledger_bytes"] = static_cast<uint64_t>(fs::file_size(ledger_path_));
-  VIPER_RETURN_IF_ERROR(WriteCheckpoint(ckpt_root_, state_, *policy_, trainer_->optimizer(),
-                                        fingerprint_, c_.keep_checkpoints));
+  VIPER_RETURN_IF_ERROR(UntilWritten("the checkpoint", [&] {
+    return WriteCheckpoint(ckpt_root_, state_, *policy_, trainer_->optimizer(), fingerprint_, c_.keep_checkpoints);
+  }));
   last_checkpoint_ = state_.updates;
   Say(absl::StrFormat("learner: checkpoint at update %d (version %d)", state_.updates,
                       state_.policy_version));

@@ -22,6 +22,11 @@ std::vector<ChildSpec> ClusterChildren(const config::RunConfig& config, const st
                  "--max-wait-ms", absl::StrCat(config.captioner_max_wait_ms), "--address", config.bind_host,
                  "--metrics-address", "", "--device", config.captioner_device}};
     if (!token_file.empty()) c.argv.insert(c.argv.end(), {"--auth-token-file", token_file});
+    if (config.tls.enabled()) {
+      c.argv.insert(c.argv.end(), {"--tls-ca-file", config.tls.ca_file, "--tls-cert-file", config.tls.cert_file,
+                                   "--tls-key-file", config.tls.key_file});
+      if (config.tls.mutual) c.argv.push_back("--tls-mutual");
+    }
     c.restart_on_exit = true;
     children.push_back(c);
   }

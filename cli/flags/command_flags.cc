@@ -82,6 +82,43 @@ absl::StatusOr<captioner_service::CaptionServerOptions> CaptionServerOptionsFrom
   return o;
 }
 
+void AddTlsFlags(ArgParser& parser, bool client) {
+  parser.AddString("tls-ca-file", "", "PEM CA file: turns TLS on (empty: plaintext, for loopback development)");
+  parser.AddString("tls-cert-file", "", client ? "PEM client certificate (for servers with --tls-mutual)"
+                                               : "PEM certificate chain this server presents");
+  parser.AddString("tls-key-file", "", "PEM private key of --tls-cert-file");
+  if (client) {
+    parser.AddString("tls-server-name", "", "the name the server's certificate must carry (default: the target's host)");
+  } else {
+    parser.AddBool("tls-mutual", "require client certificates signed by --tls-ca-file");
+  }
+}
+
+absl::StatusOr<TlsOptions> TlsOptionsFromFlags(const ArgParser& parser, bool client) {
+  TlsOptions tls;
+  tls.ca_file = parser.GetString("tls-ca-file");
+  tls.cert_file = parser.GetString("tls-cert-file");
+  tls.key_file = parser.GetString("tls-key-file");
+  if (client) {
+    tls.server_name = parser.GetString("tls-server-name");
+  } else {
+    tls.mutual = parser.GetBool("tls-mutual");
+  }
+  if (absl::Status s = tls.Validate(); !s.ok()) {
+    // The flags' names, not the config's.
+    std::string message(s.message());
+    for (const char* key : {"ca_file", "cert_file", "key_file", "mutual", "server_name"}) {
+      std::string flag = std::string("--tls-") + key;
+      for (char& ch : flag) if (ch == '_') ch = '-';
+      for (size_t at; (at = message.find(std::string("tls.") + key)) != std::string::npos;) {
+        message.replace(at, 4 + std::string(key).size(), flag);
+      }
+    }
+    return absl::InvalidArgumentError(message);
+  }
+  return tls;
+}
+
 bool ParseOrExit(ArgParser& parser, const Args& args, int* exit_code) {
   absl::Status s = parser.Parse(args);
   if (!s.ok()) {

@@ -9,6 +9,7 @@
 #include "absl/status/statusor.h"
 #include "captioner_service/caption_server.h"
 #include "common/cli_args.h"
+#include "common/tls_options.h"
 #include "env/env_options.h"
 
 namespace viper::cli {
@@ -28,6 +29,11 @@ void ApplyThreadsFlag(const ArgParser& parser);
 // `captioner serve` and `bench captioner`.
 void AddCaptionServerFlags(ArgParser& parser);
 absl::StatusOr<captioner_service::CaptionServerOptions> CaptionServerOptionsFromFlags(const ArgParser& parser);
+
+// A serve command's TLS flags (--tls-ca-file, --tls-cert-file, --tls-key-file, --tls-mutual), the
+// flag form of the config's tls: section; a client command's also take --tls-server-name.
+void AddTlsFlags(ArgParser& parser, bool client);
+absl::StatusOr<TlsOptions> TlsOptionsFromFlags(const ArgParser& parser, bool client);
 
 // Parses; prints usage on --help (returns 0 via *exit_code) or the error (exit code 2).
 bool ParseOrExit(ArgParser& parser, const Args& args, int* exit_code);

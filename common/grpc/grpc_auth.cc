@@ -24,7 +24,7 @@ bool ConstantTimeEquals(absl::string_view a, absl::string_view b) {
 
 }  // namespace
 
-absl::Status CheckBearerToken(const grpc::ServerContext& context, absl::string_view expected) {
+absl::Status CheckBearerToken(const grpc::ServerContextBase& context, absl::string_view expected) {
   if (expected.empty()) return absl::OkStatus();
   const auto& metadata = context.client_metadata();
   const auto range = metadata.equal_range(grpc::string_ref(kAuthKey.data(), kAuthKey.size()));

@@ -15,7 +15,7 @@ namespace viper {
 // OK when `expected` is empty (auth disabled) or the call carries exactly one
 // `authorization: Bearer <expected>` entry; UNAUTHENTICATED otherwise. The token itself never
 // appears in the message.
-absl::Status CheckBearerToken(const grpc::ServerContext& context, absl::string_view expected);
+absl::Status CheckBearerToken(const grpc::ServerContextBase& context, absl::string_view expected);
 
 // Adds the metadata CheckBearerToken looks for; does nothing when `token` is empty.
 void AttachBearerToken(grpc::ClientContext* context, absl::string_view token);

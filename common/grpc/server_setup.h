@@ -1,5 +1,6 @@
-// Starting a gRPC server the way every VIPER service does: one listening port with insecure
-// credentials, message size limits, channel arguments, then BuildAndStart and the bound port.
+// Starting a gRPC server the way every VIPER service does: one listening port (TLS or plaintext,
+// per TlsOptions), message size limits, channel arguments, the standard grpc.health.v1 service
+// (what Kubernetes' gRPC probes call), then BuildAndStart and the bound port.
 #pragma once
 
 #include <memory>
@@ -9,12 +10,15 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "common/tls_options.h"
 #include "grpcpp/server.h"
 
 namespace viper {
 
 struct GrpcServerSetup {
+  std::string name = "gRPC server";      // for the start-up line that says what the port speaks
   std::string address;                   // host:port; port 0 picks a free one
+  TlsOptions tls;                        // off: plaintext
   std::vector<grpc::Service*> services;  // registered in this order; must outlive the server
   std::optional<int> max_receive_message_bytes;  // unset: gRPC's default
   std::optional<int> max_send_message_bytes;
@@ -32,8 +36,9 @@ struct StartedGrpcServer {
   int port = 0;  // the port bound, never 0
 };
 
-// Builds and starts the server; UNAVAILABLE "cannot listen on '<address>'" when it does not start
-// or binds no port.
+// Builds and starts the server and prints "<name>: <transport>" on stderr; INVALID_ARGUMENT naming
+// the file when a TLS file is unusable, UNAVAILABLE "cannot listen on '<address>'" when it does not
+// start or binds no port.
 absl::StatusOr<StartedGrpcServer> StartGrpcServer(const GrpcServerSetup& setup);
 
 }  // namespace viper

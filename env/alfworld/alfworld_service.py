@@ -53,6 +53,10 @@ def parse_args(argv):
     p.add_argument("--max-slots", type=int, default=256)
     p.add_argument("--max-batch-items", type=int, default=64)
     p.add_argument("--threads", type=int, default=8, help="gRPC worker threads (engine calls take one lock)")
+    p.add_argument("--tls-ca-file", default="", help="PEM CA file: turns TLS on (clients under --tls-mutual)")
+    p.add_argument("--tls-cert-file", default="", help="PEM certificate chain this server presents")
+    p.add_argument("--tls-key-file", default="", help="PEM private key of --tls-cert-file")
+    p.add_argument("--tls-mutual", action="store_true", help="require client certificates signed by --tls-ca-file")
     p.add_argument("--proto", default=DEFAULT_PROTO, help=argparse.SUPPRESS)
     return p.parse_args(argv)
 
@@ -70,6 +74,31 @@ def read_token(path):
     return token
 
 
+def read_pem(flag, path):
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as e:
+        fail(f"cannot read {flag} {path}: {e.strerror}")
+    if b"-----BEGIN " not in data:
+        fail(f"{flag} {path} holds no PEM data")
+    return data
+
+
+def server_credentials(args, grpc):
+    """None for plaintext; else TLS credentials (the same rules as the C++ services)."""
+    if not args.tls_ca_file:
+        if args.tls_cert_file or args.tls_key_file or args.tls_mutual:
+            fail("--tls-ca-file is empty, so TLS is off, but --tls-cert-file, --tls-key-file or --tls-mutual is set")
+        return None
+    if not args.tls_cert_file or not args.tls_key_file:
+        fail("TLS is on (--tls-ca-file) and this process serves gRPC: it needs --tls-cert-file and --tls-key-file")
+    return grpc.ssl_server_credentials(
+        [(read_pem("--tls-key-file", args.tls_key_file), read_pem("--tls-cert-file", args.tls_cert_file))],
+        root_certificates=read_pem("--tls-ca-file", args.tls_ca_file),
+        require_client_auth=args.tls_mutual)
+
+
 def main(argv):
     args = parse_args(argv)
     for flag in ("max_sessions", "max_slots", "max_batch_items", "threads"):
@@ -82,6 +111,7 @@ def main(argv):
     except GameListError as e:
         fail(str(e))
     token = read_token(args.auth_token_file)
+    credentials = server_credentials(args, grpc)
     pb, pb_grpc = load_stubs(args.proto)
     import service
     options = service.ServiceOptions(max_sessions=args.max_sessions, max_slots_per_session=args.max_slots,
@@ -94,16 +124,19 @@ def main(argv):
     server = grpc.server(concurrent.futures.ThreadPoolExecutor(max_workers=args.threads))
     pb_grpc.add_EnvServiceServicer_to_server(servicer, server)
     try:
-        port = server.add_insecure_port(args.address)
+        port = (server.add_secure_port(args.address, credentials) if credentials is not None
+                else server.add_insecure_port(args.address))
     except RuntimeError as e:
         fail(f"cannot listen on {args.address}: {e}")
     if port == 0:
         fail(f"cannot listen on {args.address}")
     server.start()
     host = args.address.rsplit(":", 1)[0]
+    transport = (("mutual TLS" if args.tls_mutual else "TLS") + f" with {args.tls_cert_file}" if credentials is not None
+                 else "plaintext: for loopback development")
     print(f"viper env serve: alfworld backend listening on {host}:{port} (data {root}, splits "
           f"{', '.join(available_splits(root)) or 'none'}; auth: {'bearer token' if token else 'none'}; "
-          "plaintext)", flush=True)
+          f"{transport})", flush=True)
     if args.port_file:
         tmp = args.port_file + ".tmp"
         with open(tmp, "w") as f:

@@ -363,7 +363,9 @@ absl::StatusOr<std::unique_ptr<grpc::Server>> StartEnvServer(const std::string& 
   VIPER_RETURN_IF_ERROR(options.Validate());
   if (service == nullptr) return absl::InvalidArgumentError("StartEnvServer: service is null");
   GrpcServerSetup setup;
+  setup.name = "env service";
   setup.address = address;
+  setup.tls = options.tls;
   setup.services = {service};
   setup.max_receive_message_bytes = options.max_receive_message_bytes;
   setup.max_send_message_bytes = options.max_send_message_bytes;

@@ -9,6 +9,7 @@
 #include <memory>
 #include <string>
 
+#include "common/tls_options.h"
 #include "absl/container/flat_hash_map.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -31,6 +32,7 @@ struct EnvServiceOptions {
   // A session untouched this long is dropped (with its envs) when a later call looks.
   absl::Duration session_idle_timeout = absl::Minutes(30);
   std::string auth_token;  // non-empty: calls need metadata "authorization: Bearer <token>"
+  TlsOptions tls;          // off: plaintext
   int max_receive_message_bytes = 4 << 20;  // requests are small: commands are <= 512 bytes
   int max_send_message_bytes = 64 << 20;    // frames: image_size^2 * 3 bytes per rendering item
 

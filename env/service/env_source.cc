@@ -186,7 +186,16 @@ absl::StatusOr<std::unique_ptr<BatchedEnv>> OpenEnvs(const EnvSource& source, in
   ro.auth_token = *token;
   // The real engine re-parses a game's PDDL problem at every new game (~1-2 s each, one lock).
   ro.deadline = absl::Minutes(10);
-  auto client = std::make_unique<RemoteEnvClient>(CreateEnvChannel(address), ro);
+  // A service this process started listens on loopback in plaintext; one named by env.address
+  // is reached with the config's tls: section.
+  absl::StatusOr<ChannelSecurity> security =
+      process != nullptr ? ChannelSecurity::Plaintext() : ChannelSecurity::Load(source.tls);
+  if (!security.ok()) return security.status();
+  if (process == nullptr) {
+    if (absl::Status s = PreflightTls(address, source.tls); !s.ok()) return s;
+    ro.tls_diagnoser = security->DiagnoserFor(address);
+  }
+  auto client = std::make_unique<RemoteEnvClient>(CreateEnvChannel(address, *security), ro);
   absl::StatusOr<v1::HealthResponse> health = client->Health();
   if (!health.ok()) {
     return absl::Status(health.status().code(),

@@ -109,10 +109,12 @@ absl::StatusOr<std::vector<EnvObservation>> FromProto(
 }  // namespace
 
 std::shared_ptr<grpc::Channel> CreateEnvChannel(const std::string& target,
+                                                const ChannelSecurity& security,
                                                 int max_receive_message_bytes) {
   grpc::ChannelArguments args;
+  security.ApplyTo(&args);
   args.SetMaxReceiveMessageSize(max_receive_message_bytes);
-  return grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+  return grpc::CreateCustomChannel(target, security.credentials(), args);
 }
 
 absl::Status FromGrpcStatus(const grpc::Status& status) {
@@ -124,6 +126,12 @@ RemoteEnvClient::RemoteEnvClient(std::shared_ptr<grpc::Channel> channel, RemoteE
     : channel_(std::move(channel)),
       stub_(v1::EnvService::NewStub(channel_)),
       options_(std::move(options)) {}
+
+absl::Status RemoteEnvClient::Checked(const grpc::Status& status) const {
+  absl::Status s = FromGrpcStatus(status);
+  if (s.ok() || options_.tls_diagnoser == nullptr) return s;
+  return options_.tls_diagnoser->Refine(s);
+}
 
 void RemoteEnvClient::PrepareContext(grpc::ClientContext* context) const {
   // Through absl::Time so sub-millisecond and infinite deadlines convert exactly.
@@ -155,7 +163,7 @@ absl::StatusOr<std::vector<EnvObservation>> RemoteEnvClient::Reset(
   grpc::ClientContext context;
   PrepareContext(&context);
   v1::ResetResponse response;
-  if (absl::Status s = FromGrpcStatus(stub_->Reset(&context, request, &response)); !s.ok()) {
+  if (absl::Status s = Checked(stub_->Reset(&context, request, &response)); !s.ok()) {
     return s;
   }
   return FromProto(response.mutable_observations(), items);
@@ -177,7 +185,7 @@ absl::StatusOr<std::vector<EnvObservation>> RemoteEnvClient::Step(
   grpc::ClientContext context;
   PrepareContext(&context);
   v1::StepResponse response;
-  if (absl::Status s = FromGrpcStatus(stub_->Step(&context, request, &response)); !s.ok()) {
+  if (absl::Status s = Checked(stub_->Step(&context, request, &response)); !s.ok()) {
     return s;
   }
   return FromProto(response.mutable_observations(), items);
@@ -191,7 +199,7 @@ absl::StatusOr<std::vector<GameInfo>> RemoteEnvClient::ListGames(Split split, ui
   grpc::ClientContext context;
   PrepareContext(&context);
   v1::ListGamesResponse response;
-  if (absl::Status s = FromGrpcStatus(stub_->ListGames(&context, request, &response)); !s.ok()) {
+  if (absl::Status s = Checked(stub_->ListGames(&context, request, &response)); !s.ok()) {
     return s;
   }
   std::vector<GameInfo> games;
@@ -206,7 +214,7 @@ absl::StatusOr<v1::HealthResponse> RemoteEnvClient::Health() {
   grpc::ClientContext context;
   PrepareContext(&context);
   v1::HealthResponse response;
-  if (absl::Status s = FromGrpcStatus(stub_->Health(&context, v1::HealthRequest(), &response));
+  if (absl::Status s = Checked(stub_->Health(&context, v1::HealthRequest(), &response));
       !s.ok()) {
     return s;
   }

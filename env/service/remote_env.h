@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "common/grpc/tls.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
@@ -20,12 +21,16 @@ struct RemoteEnvOptions {
   std::string session_id;                       // 1..64 printable ASCII characters, no spaces
   std::string auth_token;                       // empty: no authorization metadata
   absl::Duration deadline = absl::Seconds(30);  // per call
+  // Names the TLS problem when a call fails UNAVAILABLE because of one; null: not asked.
+  std::shared_ptr<TlsDiagnoser> tls_diagnoser;
 };
 
-// An insecure channel to `target` that accepts responses up to `max_receive_message_bytes`
-// (gRPC's client default of 4 MiB is less than a batch of rendered frames).
-std::shared_ptr<grpc::Channel> CreateEnvChannel(const std::string& target,
-                                                int max_receive_message_bytes = 64 << 20);
+// A channel to `target` (TLS per `security`) that accepts responses up to
+// `max_receive_message_bytes` (gRPC's client default of 4 MiB is less than a batch of rendered
+// frames).
+std::shared_ptr<grpc::Channel> CreateEnvChannel(
+    const std::string& target, const ChannelSecurity& security = ChannelSecurity::Plaintext(),
+    int max_receive_message_bytes = 64 << 20);
 
 // grpc::Status -> absl::Status with the same code and message.
 absl::Status FromGrpcStatus(const grpc::Status& status);
@@ -45,6 +50,8 @@ class RemoteEnvClient final : public BatchedEnv {
 
  private:
   void PrepareContext(grpc::ClientContext* context) const;
+  // FromGrpcStatus, with the TLS reason when the diagnoser finds one.
+  absl::Status Checked(const grpc::Status& status) const;
 
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<v1::EnvService::Stub> stub_;

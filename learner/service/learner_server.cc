@@ -6,6 +6,8 @@
 #include "absl/strings/str_cat.h"
 #include "common/grpc/grpc_auth.h"
 #include "common/grpc/server_setup.h"
+#include "common/status_macros.h"
+#include "grpcpp/impl/codegen/proto_utils.h"
 #include "grpc/grpc.h"
 #include "protocol/episode_codec.h"
 
@@ -69,7 +71,8 @@ absl::Status LearnerServerOptions::Validate() const {
   return absl::OkStatus();
 }
 
-LearnerServiceImpl::LearnerServiceImpl(const LearnerServerOptions& options) : options_(options) {}
+LearnerServiceImpl::LearnerServiceImpl(const LearnerServerOptions& options)
+    : options_(options), broadcaster_(options.publisher, options.weights_chunk_bytes) {}
 
 absl::Status LearnerServiceImpl::DoSubmit(const grpc::ServerContext& context,
                                           const v1::SubmitRequest& request,
@@ -106,45 +109,43 @@ grpc::Status LearnerServiceImpl::SubmitEpisodes(grpc::ServerContext* context,
   return ToGrpc(DoSubmit(*context, *request, *response));
 }
 
-grpc::Status LearnerServiceImpl::WatchWeights(grpc::ServerContext* context,
-                                              const v1::WatchRequest* request,
-                                              grpc::ServerWriter<v1::WeightsChunk>* writer) {
-  if (absl::Status s = CheckBearerToken(*context, options_.auth_token); !s.ok()) return ToGrpc(s);
-  if (draining_.load()) return ToGrpc(absl::UnavailableError("learner is shutting down"));
-  if (absl::Status s = CheckProtocol(request->protocol_version()); !s.ok()) return ToGrpc(s);
-  if (!request->actor_id().empty()) {
-    if (absl::Status s = protocol::ValidateActorId(request->actor_id(), "actor_id"); !s.ok()) {
-      return ToGrpc(s);
-    }
+absl::Status LearnerServiceImpl::CheckWatchRequest(const grpc::CallbackServerContext& context,
+                                                   const grpc::ByteBuffer& request,
+                                                   v1::WatchRequest* parsed) {
+  VIPER_RETURN_IF_ERROR(CheckBearerToken(context, options_.auth_token));
+  if (draining_.load()) return absl::UnavailableError("learner is shutting down");
+  grpc::ByteBuffer copy(request);  // shares the slices
+  if (!grpc::SerializationTraits<v1::WatchRequest>::Deserialize(&copy, parsed).ok()) {
+    return absl::InvalidArgumentError("WatchRequest does not parse");
   }
-  // Each stream holds a gRPC thread for its whole life; bound them so actors cannot starve
-  // SubmitEpisodes of threads.
+  VIPER_RETURN_IF_ERROR(CheckProtocol(parsed->protocol_version()));
+  if (!parsed->actor_id().empty()) {
+    VIPER_RETURN_IF_ERROR(protocol::ValidateActorId(parsed->actor_id(), "actor_id"));
+  }
+  // Streams are bounded so that a misbehaving fleet cannot grow the learner's memory without end.
   if (watchers_.fetch_add(1) >= options_.max_watchers) {
     watchers_.fetch_sub(1);
-    return ToGrpc(absl::ResourceExhaustedError(
-        absl::StrCat("too many weight watchers (max ", options_.max_watchers, ")")));
+    return absl::ResourceExhaustedError(absl::StrCat("too many weight watchers (max ", options_.max_watchers, ")"));
   }
-  struct Release {
-    std::atomic<int>* n;
-    ~Release() { n->fetch_sub(1); }
-  } release{&watchers_};
+  return absl::OkStatus();
+}
 
-  int64_t have = request->have_version();
-  const auto stop = [&] { return draining_.load() || context->IsCancelled(); };
-  while (true) {
-    std::shared_ptr<const protocol::WeightSet> set =
-        options_.publisher->WaitNewer(have, absl::InfiniteFuture(), stop);
-    if (set == nullptr) {
-      if (context->IsCancelled()) return grpc::Status::CANCELLED;
-      return grpc::Status::OK;  // draining or publisher closed: a clean end of stream
-    }
-    const bool sent = protocol::ForEachWeightsChunk(
-        *set, options_.weights_chunk_bytes,
-        [&](const v1::WeightsChunk& chunk) { return !stop() && writer->Write(chunk); });
-    // A failed Write means the client went away; nothing more to do for it.
-    if (!sent) return context->IsCancelled() ? grpc::Status::CANCELLED : grpc::Status::OK;
-    have = set->version;
-  }
+namespace {
+
+// A stream refused before it started: ends at once with the refusal.
+class RefusedStream : public grpc::ServerWriteReactor<grpc::ByteBuffer> {
+ public:
+  explicit RefusedStream(const grpc::Status& status) { Finish(status); }
+  void OnDone() override { delete this; }
+};
+
+}  // namespace
+
+grpc::ServerWriteReactor<grpc::ByteBuffer>* LearnerServiceImpl::WatchWeights(grpc::CallbackServerContext* context,
+                                                                            const grpc::ByteBuffer* request) {
+  v1::WatchRequest parsed;
+  if (absl::Status s = CheckWatchRequest(*context, *request, &parsed); !s.ok()) return new RefusedStream(ToGrpc(s));
+  return broadcaster_.Open(context, parsed.have_version(), [this] { watchers_.fetch_sub(1); });
 }
 
 grpc::Status LearnerServiceImpl::Health(grpc::ServerContext* context,
@@ -169,7 +170,9 @@ absl::StatusOr<std::unique_ptr<LearnerServer>> LearnerServer::Start(
   server->options_ = options;
   server->service_ = std::make_unique<LearnerServiceImpl>(options);
   GrpcServerSetup setup;
+  setup.name = "learner";
   setup.address = options.address;
+  setup.tls = options.tls;
   setup.services = {server->service_.get()};
   setup.max_receive_message_bytes = options.max_receive_message_bytes;
   setup.max_send_message_bytes = options.max_send_message_bytes;
@@ -179,6 +182,7 @@ absl::StatusOr<std::unique_ptr<LearnerServer>> LearnerServer::Start(
   setup.int_channel_args = {{GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 10000},
                             {GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1}};
   absl::StatusOr<StartedGrpcServer> started = StartGrpcServer(setup);
+  if (absl::IsInvalidArgument(started.status())) return started.status();  // a TLS file
   if (!started.ok()) {
     // This server's own wording (no quotes around the address).
     return absl::UnavailableError(absl::StrCat("cannot listen on ", options.address));

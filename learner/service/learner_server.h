@@ -10,6 +10,7 @@
 #include <memory>
 #include <string>
 
+#include "common/tls_options.h"
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -18,6 +19,7 @@
 #include "grpcpp/server.h"
 #include "learner/service/episode_intake.h"
 #include "protocol/weight_chunks.h"
+#include "learner/service/weight_broadcast.h"
 #include "learner/service/weight_publisher.h"
 #include "proto/learner.grpc.pb.h"
 
@@ -26,6 +28,7 @@ namespace viper::learner {
 struct LearnerServerOptions {
   std::string address = "127.0.0.1:0";  // "host:port"; port 0 picks a free one (see port())
   std::string auth_token;  // non-empty: calls need metadata "authorization: Bearer <token>"
+  TlsOptions tls;          // off: plaintext
   // Requests are episode batches: 64 episodes of 50 steps with 30 candidates are ~5 MiB.
   int max_receive_message_bytes = 64 << 20;
   // Responses are acks and weight chunks of at most 1 MiB.
@@ -41,7 +44,10 @@ struct LearnerServerOptions {
   absl::Status Validate() const;
 };
 
-class LearnerServiceImpl final : public learner::v1::LearnerService::Service {
+// SubmitEpisodes and Health are synchronous handlers; WatchWeights is a callback stream that sends
+// pre-serialized chunks (see weight_broadcast.h).
+class LearnerServiceImpl final
+    : public learner::v1::LearnerService::WithRawCallbackMethod_WatchWeights<learner::v1::LearnerService::Service> {
  public:
   // `options` must be valid.
   explicit LearnerServiceImpl(const LearnerServerOptions& options);
@@ -49,13 +55,17 @@ class LearnerServiceImpl final : public learner::v1::LearnerService::Service {
   grpc::Status SubmitEpisodes(grpc::ServerContext* context,
                               const learner::v1::SubmitRequest* request,
                               learner::v1::SubmitResponse* response) override;
-  grpc::Status WatchWeights(grpc::ServerContext* context, const learner::v1::WatchRequest* request,
-                            grpc::ServerWriter<learner::v1::WeightsChunk>* writer) override;
+  // The request is a serialized WatchRequest; the stream carries serialized WeightsChunks.
+  grpc::ServerWriteReactor<grpc::ByteBuffer>* WatchWeights(grpc::CallbackServerContext* context,
+                                                          const grpc::ByteBuffer* request) override;
   grpc::Status Health(grpc::ServerContext* context, const learner::v1::HealthRequest* request,
                       learner::v1::HealthResponse* response) override;
 
-  // New calls get UNAVAILABLE and open weight streams end (OK) within a poll interval.
-  void StartDraining() { draining_.store(true); }
+  // New calls get UNAVAILABLE and open weight streams end (OK).
+  void StartDraining() {
+    draining_.store(true);
+    broadcaster_.Stop();
+  }
   int watchers() const { return watchers_.load(); }
 
  private:
@@ -63,9 +73,14 @@ class LearnerServiceImpl final : public learner::v1::LearnerService::Service {
                         const learner::v1::SubmitRequest& request,
                         learner::v1::SubmitResponse& response);
 
+  // The refusal of a stream before it starts (bad token, protocol, too many watchers, ...).
+  absl::Status CheckWatchRequest(const grpc::CallbackServerContext& context,
+                                 const grpc::ByteBuffer& request, learner::v1::WatchRequest* parsed);
+
   const LearnerServerOptions options_;
   std::atomic<bool> draining_{false};
   std::atomic<int> watchers_{0};
+  WeightBroadcaster broadcaster_;
 };
 
 class LearnerServer {
