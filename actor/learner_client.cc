@@ -52,6 +52,11 @@ std::shared_ptr<grpc::Channel> CreateLearnerChannel(const std::string& target,
   // A weight stream is idle between versions (minutes); without pings a learner host that
   // vanished without closing the TCP connection would never be noticed.
   ApplyClientChannelPolicy(ClientChannelPolicy{}, &args);
+  // A version is ~100 MiB in 1 MiB messages: a receive window and HTTP/2 frames sized for that
+  // (gRPC's defaults: 64 KiB window growing by probing, 16 KiB frames) let the learner put a
+  // whole message on the wire at once.
+  args.SetInt(GRPC_ARG_HTTP2_STREAM_LOOKAHEAD_BYTES, 8 << 20);
+  args.SetInt(GRPC_ARG_HTTP2_MAX_FRAME_SIZE, 4 << 20);
   return grpc::CreateCustomChannel(target, security.credentials(), args);
 }
 

@@ -25,6 +25,9 @@
 #include "absl/synchronization/barrier.h"
 #include "absl/synchronization/mutex.h"
 #include "actor/learner_client.h"
+#include "grpcpp/impl/rpc_method.h"
+#include "grpcpp/support/byte_buffer.h"
+#include "grpcpp/support/sync_stream.h"
 #include "bench/bench_commands.h"
 #include "bench/mistral_lora.h"
 #include "common/file_io.h"
@@ -230,8 +233,12 @@ nlohmann::json RunIntake(const std::string& target, pid_t learner, int actors, d
 }
 
 // W watchers already holding `have`; SIGUSR1 makes the learner publish have+1; the time until
-// every watcher has its last chunk.
-absl::StatusOr<nlohmann::json> RunBroadcast(const std::string& target, pid_t learner, int watchers, int64_t have) {
+// every watcher has its last chunk. Watchers read the stream's messages as raw bytes (no parse,
+// no assembly), as the raw TCP receivers do: on one machine the receivers share the learner's
+// cores, and what is measured is the learner's delivery. `version_wire_bytes` is the serialized
+// size of one version, how a watcher knows it has all of it.
+absl::StatusOr<nlohmann::json> RunBroadcast(const std::string& target, pid_t learner, int watchers, int64_t have,
+                                            int64_t version_wire_bytes) {
   RssSampler rss(learner);
   std::atomic<int> connected{0}, done{0};
   std::atomic<int64_t> data_bytes{0};
@@ -243,22 +250,23 @@ absl::StatusOr<nlohmann::json> RunBroadcast(const std::string& target, pid_t lea
   for (int w = 0; w < watchers; ++w) {
     contexts[w] = std::make_unique<grpc::ClientContext>();
     threads.emplace_back([&, w] {
-      auto stub = v1::LearnerService::NewStub(actor::CreateLearnerChannel(target, ChannelSecurity::Plaintext(), 4 << 20));
+      std::shared_ptr<grpc::Channel> channel =
+          actor::CreateLearnerChannel(target, ChannelSecurity::Plaintext(), 4 << 20);
       v1::WatchRequest request;
       request.set_protocol_version(protocol::kLearnerProtocolVersion);
       request.set_have_version(have);
-      auto reader = stub->WatchWeights(contexts[w].get(), request);
-      contexts[w]->set_wait_for_ready(true);
+      static const grpc::internal::RpcMethod kWatch("/viper.learner.v1.LearnerService/WatchWeights",
+                                                    grpc::internal::RpcMethod::SERVER_STREAMING);
+      std::unique_ptr<grpc::ClientReader<grpc::ByteBuffer>> reader(
+          grpc::internal::ClientReaderFactory<grpc::ByteBuffer>::Create(channel.get(), kWatch, contexts[w].get(), request));
       connected.fetch_add(1);
-      v1::WeightsChunk chunk;
+      grpc::ByteBuffer message;
       int64_t bytes = 0;
-      while (reader->Read(&chunk)) {
-        bytes += static_cast<int64_t>(chunk.data().size());
-        if (chunk.version_last()) break;
-      }
+      while (bytes < version_wire_bytes && reader->Read(&message)) bytes += static_cast<int64_t>(message.Length());
       absl::MutexLock lock(&t0_mu);
       finished[w] = SecondsSince(t0);
       data_bytes.fetch_add(bytes);
+      contexts[w]->TryCancel();
       done.fetch_add(1);
     });
   }
@@ -271,11 +279,10 @@ absl::StatusOr<nlohmann::json> RunBroadcast(const std::string& target, pid_t lea
   }
   kill(learner, SIGUSR1);
   for (auto& t : threads) t.join();
-  for (auto& c : contexts) c->TryCancel();
   rss.Stop();
   const double seconds = *std::max_element(finished.begin(), finished.end());
   nlohmann::json out = {{"watchers", watchers}, {"seconds", seconds},
-                        {"bytes_per_watcher", data_bytes.load() / watchers},
+                        {"wire_bytes_per_watcher", data_bytes.load() / watchers},
                         {"gbit_per_s", data_bytes.load() * 8.0 / seconds / 1e9}};
   out.update(rss.Json());
   return out;
@@ -368,20 +375,28 @@ int BenchIntake(const Args& args) {
     if (!p.GetBool("json")) std::cerr << row.dump() << std::endl;
     out["intake"].push_back(row);
   }
-  int64_t version_bytes = 0;
-  for (const auto& t : Mistral7bLora(0).tensors) version_bytes += static_cast<int64_t>(t.bytes.size());
+  int64_t version_bytes = 0, wire_bytes = 0;
+  {
+    const protocol::WeightSet set = Mistral7bLora(0);
+    for (const auto& t : set.tensors) version_bytes += static_cast<int64_t>(t.bytes.size());
+    protocol::ForEachWeightsChunk(set, protocol::kMaxWeightsChunkBytes, [&](const v1::WeightsChunk& c) {
+      wire_bytes += static_cast<int64_t>(c.ByteSizeLong());
+      return true;
+    });
+  }
   const pid_t raw = supervisor::SpawnSelf({"viper", "bench", "intake", "--serve-raw", "1", "--raw-bytes",
-                                           absl::StrCat(version_bytes), "--port-file", dir + "/raw.port"},
+                                           absl::StrCat(wire_bytes), "--port-file", dir + "/raw.port"},
                                           dir + "/raw.log");
   absl::StatusOr<int> raw_port = WaitForPortFile(dir + "/raw.port", raw);
   if (!raw_port.ok()) return Fail(raw_port.status());
   out["lora_parameters"] = version_bytes / 4;
   out["bytes_per_version"] = version_bytes;
+  out["wire_bytes_per_version"] = wire_bytes;
   int64_t have = 0;
   for (int watchers : Counts(p.GetString("watchers"))) {
-    absl::StatusOr<nlohmann::json> grpc_row = RunBroadcast(target, learner, watchers, have++);
+    absl::StatusOr<nlohmann::json> grpc_row = RunBroadcast(target, learner, watchers, have++, wire_bytes);
     if (!grpc_row.ok()) return Fail(grpc_row.status());
-    nlohmann::json raw_row = RunRawFanOut(*raw_port, watchers, version_bytes);
+    nlohmann::json raw_row = RunRawFanOut(*raw_port, watchers, wire_bytes);
     nlohmann::json row = {{"watchers", watchers}, {"grpc", *grpc_row}, {"raw_tcp", raw_row},
                           {"fraction_of_raw", (*grpc_row)["gbit_per_s"].get<double>() / raw_row["gbit_per_s"].get<double>()}};
     if (!p.GetBool("json")) std::cerr << row.dump() << std::endl;

@@ -4,7 +4,11 @@ namespace viper {
 
 void ApplyClientChannelPolicy(const ClientChannelPolicy& policy, grpc::ChannelArguments* args) {
   args->SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
-  args->SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+  // gRPC reads this argument as the shortest time a connection attempt may take, TCP and TLS
+  // handshakes included (not as a backoff): at 100 ms, TLS handshakes on a loaded host were cut
+  // off again and again. The retries themselves still start 100 ms apart.
+  args->SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS,
+               static_cast<int>(absl::ToInt64Milliseconds(policy.min_connect_timeout)));
   args->SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS,
                static_cast<int>(absl::ToInt64Milliseconds(policy.max_reconnect_backoff)));
   args->SetInt(GRPC_ARG_KEEPALIVE_TIME_MS,

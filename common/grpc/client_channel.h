@@ -10,6 +10,7 @@ namespace viper {
 
 struct ClientChannelPolicy {
   absl::Duration max_reconnect_backoff = absl::Seconds(2);
+  absl::Duration min_connect_timeout = absl::Seconds(5);  // a TLS handshake must fit in it
   absl::Duration keepalive_time = absl::Seconds(30);  // the server must permit pings this often
   absl::Duration keepalive_timeout = absl::Seconds(10);
   bool ping_without_calls = false;  // also between calls (the server must permit that too)

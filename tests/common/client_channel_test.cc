@@ -23,6 +23,8 @@ TEST(ClientChannelPolicyTest, SetsReconnectBackoffAndKeepalive) {
   std::map<std::string, int> got = IntArgs(args);
   EXPECT_EQ(got[GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS], 100);
   EXPECT_EQ(got[GRPC_ARG_MAX_RECONNECT_BACKOFF_MS], 2000);
+  // gRPC's minimum connect timeout: a TLS handshake on a loaded host must fit in it.
+  EXPECT_EQ(got[GRPC_ARG_MIN_RECONNECT_BACKOFF_MS], 5000);
   EXPECT_EQ(got[GRPC_ARG_KEEPALIVE_TIME_MS], 30000);
   EXPECT_EQ(got[GRPC_ARG_KEEPALIVE_TIMEOUT_MS], 10000);
   EXPECT_EQ(got[GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA], 0);
