@@ -94,7 +94,8 @@ absl::Status WeightWatcherOptions::Validate() const {
 
 EpisodeOutbox::EpisodeOutbox(std::shared_ptr<grpc::ChannelInterface> channel,
                              EpisodeOutboxOptions options)
-    : stub_(v1::LearnerService::NewStub(std::move(channel))),
+    : channel_(channel),
+      stub_(v1::LearnerService::NewStub(std::move(channel))),
       options_(std::move(options)),
       options_status_(options_.Validate()) {
   {
@@ -171,10 +172,17 @@ OutboxCounters EpisodeOutbox::counters() const {
 }
 
 bool EpisodeOutbox::Backoff(absl::Duration backoff) {
-  absl::MutexLock lock(&mu_);
-  const absl::Time until = absl::Now() + Jittered(backoff, rng_);
-  while (!stopping_ && absl::Now() < until) cv_.WaitWithDeadline(&mu_, until);
-  return !stopping_;
+  absl::Time until;
+  {
+    absl::MutexLock lock(&mu_);
+    until = absl::Now() + Jittered(backoff, rng_);
+  }
+  const auto stopping = [this] {
+    absl::MutexLock lock(&mu_);
+    return stopping_;
+  };
+  WaitPollingChannel(channel_.get(), until, stopping);
+  return !stopping();
 }
 
 void EpisodeOutbox::SenderLoop() {
@@ -349,7 +357,7 @@ void EpisodeOutbox::DropFront(absl::string_view why) {
 
 WeightWatcher::WeightWatcher(std::shared_ptr<grpc::ChannelInterface> channel,
                              WeightWatcherOptions options)
-    : stub_(v1::LearnerService::NewStub(std::move(channel))), options_(std::move(options)) {
+    : channel_(channel), stub_(v1::LearnerService::NewStub(std::move(channel))), options_(std::move(options)) {
   {
     absl::MutexLock lock(&mu_);
     rng_.seed(SeedFrom(options_.retry.jitter_seed));
@@ -411,10 +419,17 @@ WatcherCounters WeightWatcher::counters() const {
 }
 
 bool WeightWatcher::Backoff(absl::Duration backoff) {
-  absl::MutexLock lock(&mu_);
-  const absl::Time until = absl::Now() + Jittered(backoff, rng_);
-  while (!stopping_ && absl::Now() < until) cv_.WaitWithDeadline(&mu_, until);
-  return !stopping_;
+  absl::Time until;
+  {
+    absl::MutexLock lock(&mu_);
+    until = absl::Now() + Jittered(backoff, rng_);
+  }
+  const auto stopping = [this] {
+    absl::MutexLock lock(&mu_);
+    return stopping_;
+  };
+  WaitPollingChannel(channel_.get(), until, stopping);  // see there: a reconnect needs polling
+  return !stopping();
 }
 
 void WeightWatcher::StreamLoop() {
@@ -474,7 +489,7 @@ void WeightWatcher::StreamLoop() {
     }
     if (status.error_code() == grpc::StatusCode::UNAVAILABLE && options_.tls_diagnoser != nullptr) {
       if (std::string reason = options_.tls_diagnoser->Explain(); !reason.empty()) {
-        problem = std::move(reason);
+        problem = absl::StrCat(reason, " [gRPC: ", status.error_message(), "]");
       }
     }
     Log(absl::StrCat("weights stream ended (",

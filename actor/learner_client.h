@@ -161,6 +161,7 @@ class EpisodeOutbox {
   bool Backoff(absl::Duration backoff);
   void Log(absl::string_view line) const;
 
+  std::shared_ptr<grpc::ChannelInterface> channel_;  // polled while backing off
   std::unique_ptr<learner::v1::LearnerService::Stub> stub_;
   const EpisodeOutboxOptions options_;
   const absl::Status options_status_;
@@ -222,6 +223,7 @@ class WeightWatcher {
   bool Backoff(absl::Duration backoff);
   void Log(absl::string_view line) const;
 
+  std::shared_ptr<grpc::ChannelInterface> channel_;  // polled while backing off
   std::unique_ptr<learner::v1::LearnerService::Stub> stub_;
   const WeightWatcherOptions options_;
 

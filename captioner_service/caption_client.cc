@@ -81,7 +81,9 @@ std::shared_ptr<grpc::Channel> CreateCaptionChannel(const std::string& target,
 
 CaptionClient::CaptionClient(std::shared_ptr<grpc::ChannelInterface> channel,
                              CaptionClientOptions options)
-    : CaptionClient(v1::CaptionerService::NewStub(std::move(channel)), std::move(options)) {}
+    : CaptionClient(v1::CaptionerService::NewStub(channel), std::move(options)) {
+  channel_ = std::move(channel);
+}
 
 CaptionClient::CaptionClient(std::unique_ptr<v1::CaptionerService::StubInterface> stub,
                              CaptionClientOptions options)
@@ -131,6 +133,8 @@ grpc::Status CaptionClient::CallWithRetries(
     if (absl::Now() + wait >= deadline) return status;
     if (options_.sleep) {
       options_.sleep(wait);
+    } else if (channel_ != nullptr) {
+      WaitPollingChannel(channel_.get(), absl::Now() + wait, {});  // a reconnect needs polling
     } else {
       absl::SleepFor(wait);
     }

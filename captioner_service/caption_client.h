@@ -70,6 +70,7 @@ class CaptionClient {
   std::string model_id() const;
 
  private:
+  std::shared_ptr<grpc::ChannelInterface> channel_;  // null when made from a stub (tests)
   // Calls `attempt` until it succeeds, fails with a code other than UNAVAILABLE, runs out of
   // retries, or the next wait would pass `deadline`.
   grpc::Status CallWithRetries(absl::Time deadline,

@@ -100,6 +100,7 @@ absl::Status RunConfig::Validate() const {
     return bad("learner.episodes_per_update is for learner.lockstep: true (steps_per_update sizes asynchronous updates)");
   }
   if (checkpoint_every < 1) return bad("learner.checkpoint_every must be >= 1");
+  if (min_free_mb < 0) return bad("learner.min_free_mb must be >= 0 (0: no reserve)");
   if (keep_checkpoints < 1) return bad("learner.keep_checkpoints must be >= 1");
   if (ppo.epochs < 1 || ppo.minibatch_size < 1) return bad("ppo.epochs and ppo.minibatch_size must be >= 1");
   if (!(ppo.clip > 0) || !(ppo.learning_rate > 0) || !(ppo.max_grad_norm > 0)) {
@@ -153,7 +154,7 @@ absl::StatusOr<RunConfig> ParseRunConfig(const std::string& text, const std::str
                    {"backend", Bind(&c.learner_backend)},
                    {"steps_per_update", Bind(&c.steps_per_update)}, {"max_policy_lag", Bind(&c.max_policy_lag)},
                    {"lockstep", Bind(&c.lockstep)}, {"episodes_per_update", Bind(&c.episodes_per_update)},
-                   {"checkpoint_every", Bind(&c.checkpoint_every)}, {"keep_checkpoints", Bind(&c.keep_checkpoints)},
+                   {"checkpoint_every", Bind(&c.checkpoint_every)}, {"min_free_mb", Bind(&c.min_free_mb)}, {"keep_checkpoints", Bind(&c.keep_checkpoints)},
                    {"metrics_port", Bind(&c.learner_metrics_port)}}},
       {"ppo", {{"epochs", Bind(&c.ppo.epochs)}, {"minibatch_size", Bind(&c.ppo.minibatch_size)},
                {"clip", Bind(&c.ppo.clip)}, {"entropy_coef", Bind(&c.ppo.entropy_coef)},

@@ -63,6 +63,9 @@ struct RunConfig {
   int episodes_per_update = 0;
   int LockstepShare() const;  // episodes each actor plays per version in lockstep
   int checkpoint_every = 5;
+  // Episodes are refused while the run folder's disk has less free than this (MiB): what
+  // checkpoints, the ledger and metrics.csv need. A full disk is then waited out, not crashed on.
+  int min_free_mb = 256;
   int keep_checkpoints = 3;
   int learner_metrics_port = 0;  // 0 = no /metrics
   int threads = 1;               // torch threads per process

@@ -397,6 +397,7 @@ absl::Status LearnerLoop::StartServing() {
   VIPER_ASSIGN_OR_RETURN(metrics_, LearnerMetrics::Register(registry_));
   learner::EpisodeIntakeOptions io;
   io.metrics = &registry_;
+  io.min_free_bytes = static_cast<uint64_t>(c_.min_free_mb) << 20;
   io.log = [this](absl::string_view line) { Say(std::string(line)); };
   VIPER_ASSIGN_OR_RETURN(
       intake_, learner::EpisodeIntake::Open(run_dir_.string(), state_.wal_consumed_offset, io));
@@ -606,6 +607,7 @@ absl::Status LearnerLoop::Publish(const Batch& batch, UpdateRecord* r) {
 
 absl::Status LearnerLoop::UntilWritten(absl::string_view what, const std::function<absl::Status()>& write) {
   bool waiting = false;
+  std::string last_message;
   while (true) {
     absl::Status s = write();
     if (s.ok()) {
@@ -620,7 +622,10 @@ absl::Status LearnerLoop::UntilWritten(absl::string_view what, const std::functi
       Say(absl::StrCat("learner: the disk of ", run_dir_.string(), " is full (", s.message(), "); ", what,
                        " waits for space, retried every 2 s; episodes are refused until then"));
       waiting = true;
+    } else if (s.message() != last_message) {
+      Say(absl::StrCat("learner: still waiting to write ", what, ": ", s.message()));
     }
+    last_message = std::string(s.message());
     absl::SleepFor(absl::Seconds(2));
   }
 }

@@ -1,5 +1,9 @@
 #include "common/grpc/client_channel.h"
 
+#include <algorithm>
+
+#include "absl/time/clock.h"
+
 namespace viper {
 
 void ApplyClientChannelPolicy(const ClientChannelPolicy& policy, grpc::ChannelArguments* args) {
@@ -17,6 +21,15 @@ void ApplyClientChannelPolicy(const ClientChannelPolicy& policy, grpc::ChannelAr
                static_cast<int>(absl::ToInt64Milliseconds(policy.keepalive_timeout)));
   if (policy.ping_without_calls) args->SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
   args->SetInt(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
+}
+
+void WaitPollingChannel(grpc::ChannelInterface* channel, absl::Time until, const std::function<bool()>& stop) {
+  while (!(stop && stop())) {
+    const absl::Time now = absl::Now();
+    if (now >= until) return;
+    const grpc_connectivity_state state = channel->GetState(/*try_to_connect=*/true);
+    channel->WaitForStateChange(state, absl::ToChronoTime(std::min(until, now + absl::Milliseconds(100))));
+  }
 }
 
 }  // namespace viper

@@ -4,6 +4,9 @@
 #pragma once
 
 #include "absl/time/time.h"
+#include <functional>
+
+#include "grpcpp/impl/channel_interface.h"
 #include "grpcpp/support/channel_arguments.h"
 
 namespace viper {
@@ -17,5 +20,12 @@ struct ClientChannelPolicy {
 };
 
 void ApplyClientChannelPolicy(const ClientChannelPolicy& policy, grpc::ChannelArguments* args);
+
+// Waits until `until` (or `stop` returns true, checked every 100 ms) while driving the channel's
+// connection attempts. A client that backs off between failed calls must wait this way: after a
+// failure gRPC keeps the channel in TRANSIENT_FAILURE and fails calls at once, and its next
+// connection attempt only progresses while someone polls the channel. A TCP connect and a TLS
+// handshake that nobody polls reach their deadline unfinished and are cut off, over and over.
+void WaitPollingChannel(grpc::ChannelInterface* channel, absl::Time until, const std::function<bool()>& stop);
 
 }  // namespace viper

@@ -1,5 +1,7 @@
 #include "learner/service/episode_intake.h"
 
+#include <sys/statvfs.h>
+
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -434,6 +436,22 @@ absl::StatusOr<std::vector<EpisodeAck>> EpisodeIntake::Accept(std::vector<protoc
       const bool duplicate =
           seen_.contains(episodes[i].id) || !in_batch.insert(episodes[i].id).second;
       acks[i].status = duplicate ? AckStatus::kDuplicate : AckStatus::kAccepted;
+    }
+  }
+  if (options_.min_free_bytes > 0) {
+    struct statvfs fs;
+    if (::fstatvfs(fd_, &fs) == 0) {
+      const uint64_t free_bytes = static_cast<uint64_t>(fs.f_bavail) * fs.f_frsize;
+      if (free_bytes < options_.min_free_bytes) {
+        const std::string why = absl::StrCat(
+            "the disk of ", path_, " has ", free_bytes >> 10, " KiB free, below the learner's reserve of ",
+            options_.min_free_bytes >> 10, " KiB (learner.min_free_mb): episodes are refused until space is freed");
+        if (!refusing_for_space_) Log(absl::StrCat("learner: ", why));
+        refusing_for_space_ = true;
+        return absl::UnavailableError(why);
+      }
+      if (refusing_for_space_) Log("learner: space again: episodes are taken again");
+      refusing_for_space_ = false;
     }
   }
   // Records of the new episodes back to back, and where each ends within `buf`.

@@ -53,6 +53,10 @@ struct EpisodeIntakeOptions {
   // skipped and counted instead of failing Open with DATA_LOSS. Off by default: skipping loses an
   // acknowledged episode, which an operator should decide.
   bool skip_corrupt_records = false;
+  // Accept refuses new episodes (UNAVAILABLE, so actors keep and resend them) while the log's
+  // filesystem has less than this free: the room the learner's checkpoints, ledger and metrics
+  // need. 0: no reserve.
+  uint64_t min_free_bytes = 0;
   // Receives one line per notable event (torn tail dropped, corrupt record skipped, compaction).
   // Empty: stderr.
   std::function<void(absl::string_view)> log;
@@ -163,6 +167,7 @@ class EpisodeIntake {
 
   const std::string path_;
   const EpisodeIntakeOptions options_;
+  bool refusing_for_space_ ABSL_GUARDED_BY(write_mu_) = false;  // below min_free_bytes
   Counter* accepted_metric_ = nullptr;
   Counter* duplicate_metric_ = nullptr;
   Counter* rejected_metric_ = nullptr;

@@ -20,7 +20,7 @@ add_test(NAME lockstep_determinism_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/lock
          $<TARGET_FILE:viper> ${CMAKE_BINARY_DIR}/lockstep_determinism_run)
 set_tests_properties(lockstep_determinism_test PROPERTIES TIMEOUT 600 RUN_SERIAL TRUE)
 
-# The run folder on a 16 MiB tmpfs filled mid-run (root): the learner waits for space, leaves
+# The run folder on a 48 MiB tmpfs filled mid-run (root): the learner waits for space, leaves
 # nothing half-written, goes on once space is freed; the audit is exact.
 add_test(NAME disk_full_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/disk_full_test.sh $<TARGET_FILE:viper>
          ${CMAKE_BINARY_DIR}/disk_full_run)

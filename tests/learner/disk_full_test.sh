@@ -12,7 +12,7 @@ say() { echo "disk_full_test: $*"; }
 umount "$WORK/runs" 2> /dev/null || true
 rm -rf "$WORK"
 mkdir -p "$WORK/runs"
-mount -t tmpfs -o size=16m viper-disk-full "$WORK/runs"
+mount -t tmpfs -o size=48m viper-disk-full "$WORK/runs"
 PIDS=()
 cleanup() {
   for p in "${PIDS[@]}"; do kill "$p" 2> /dev/null || true; done
@@ -24,7 +24,7 @@ trap cleanup EXIT
 cat > "$WORK/run.yaml" <<YAML
 run: {name: full, dir: $WORK/runs, seed: 4, auth_token: "disk-full-token"}
 policy: {base: $WORK/policy, perception: ground_truth}
-learner: {port: 50370, updates: 8, steps_per_update: 120, checkpoint_every: 1, keep_checkpoints: 2}
+learner: {port: 50370, updates: 8, steps_per_update: 120, checkpoint_every: 1, keep_checkpoints: 2, min_free_mb: 16}
 ppo: {epochs: 1, minibatch_size: 40}
 actors: {count: 2, envs_per_actor: 2}
 YAML
@@ -49,8 +49,10 @@ wait_for "^update 2/" "$WORK/learner.log" 240
 dd if=/dev/zero of="$RUN/filler" bs=64K 2> /dev/null || true
 FILLED_AT=$(date +%s.%N)
 say "filled $(df -h --output=used,size "$WORK/runs" | tail -n 1)"
-wait_for "is full" "$WORK/learner.log" 120
-grep -m1 "is full" "$WORK/learner.log"
+# The learner says so once: the intake refuses episodes below its reserve, or a write of its own
+# found the disk full.
+wait_for "refused until" "$WORK/learner.log" 120
+grep -m1 "refused until" "$WORK/learner.log"
 sleep 8
 UPDATES_FULL=$(grep -c "^update " "$WORK/learner.log")
 sleep 6
@@ -58,7 +60,7 @@ sleep 6
 # are told to come back later.
 [ "$(grep -c "^update " "$WORK/learner.log")" -eq "$UPDATES_FULL" ] || { say "the learner went on updating with a full disk"; exit 1; }
 kill -0 "$LEARNER" || { say "the learner exited on a full disk"; tail -n 5 "$WORK/learner.log"; exit 1; }
-grep -h "SubmitEpisodes failed" "$WORK"/actor-*.log | head -n 1
+{ grep -h "SubmitEpisodes failed" "$WORK"/actor-*.log || true; } | head -n 1
 # Nothing half-written: no unfinished checkpoint folder, every checkpoint complete, the ledger and
 # metrics.csv end with a whole line.
 if ls -d "$RUN"/checkpoints/.tmp-* > /dev/null 2>&1; then say "an unfinished checkpoint folder was left"; ls -la "$RUN/checkpoints"; exit 1; fi
