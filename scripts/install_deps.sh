@@ -5,6 +5,7 @@
 #     wheel, CUDA 13 + NCCL inside) for the C++ build, and the reference libraries (transformers,
 #     PEFT, Captum, tokenizers, sentencepiece, mistral-common) for the tests.
 #  3. ALFWorld's own text engine in a venv of its own (env/alfworld/requirements.txt).
+#  4. kubernetes-validate for the manifest test, in a venv of its own (tests/deploy/requirements.txt).
 # The venv lives in a cache shared by every clone on the machine, keyed by the pins and the Python
 # version: ${VIPER_VENV_CACHE:-~/.cache/viper-rl}/venv-<key>. A fresh clone with unchanged pins
 # only links ./.venv to it. `--venv-only` skips the Debian packages.
@@ -14,7 +15,7 @@ cd "$(dirname "$0")/.."
 install_debian_packages() {
   local packages=(
     build-essential cmake ninja-build pkg-config ccache git
-    python3 python3-venv
+    python3 python3-venv python-is-python3   # fast-downward-textworld's setup.py runs `python`
     libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
     libabsl-dev libssl-dev libopencv-dev
     libgtest-dev libgmock-dev
@@ -87,8 +88,15 @@ install_alfworld_venv() {
     'import textworld, fast_downward, alfworld.agents.environment.alfred_tw_env, grpc, grpc_tools'
 }
 
+# kubernetes-validate (the Kubernetes API's schemas) for tests/deploy/k8s_manifest_test.sh: ~150 MB.
+install_deploy_venv() {
+  ensure_venv venv-deploy tests/deploy/requirements.txt .venv-deploy \
+    "the Kubernetes manifests' validator" 'import kubernetes_validate, yaml'
+}
+
 if [ "${1:-}" != "--venv-only" ]; then
   install_debian_packages
 fi
 install_venv
 install_alfworld_venv
+install_deploy_venv

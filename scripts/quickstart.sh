@@ -13,9 +13,10 @@ SMOKE=0
 [ "${1:-}" = "--smoke" ] && SMOKE=1
 start=$(date +%s)
 stage() { echo "== [$1] $2  (at $(( $(date +%s) - start )) s)"; }
-scripts/install_deps.sh
-# VIPER=path/to/viper runs that binary instead of building one (e.g. a copy, while you edit).
+# VIPER=path/to/viper runs that binary instead of installing the build's dependencies and building
+# one (a copy while you edit; the image of deploy/Dockerfile sets VIPER=/usr/local/bin/viper).
 if [ -z "${VIPER:-}" ]; then
+  scripts/install_deps.sh
   scripts/build.sh viper
   VIPER=build/cli/viper
 fi
