@@ -31,6 +31,24 @@ absl::Duration Jittered(absl::Duration backoff, std::mt19937_64& rng) {
   return backoff * fraction(rng);
 }
 
+// The wait between failed calls of the outbox and the watcher: a jittered `backoff` during which
+// the channel is polled (a reconnect only progresses while someone polls); false once `*stopping`.
+bool PollingBackoff(grpc::ChannelInterface* channel, absl::Mutex* mu, const bool* stopping,
+                    std::mt19937_64* rng, absl::Duration backoff) {
+  absl::Time until;
+  {
+    absl::MutexLock lock(mu);
+    until = absl::Now() + Jittered(backoff, *rng);
+  }
+  const auto stopped = [&] {
+    absl::MutexLock lock(mu);
+    return *stopping;
+  };
+  WaitPollingChannel(channel, until, stopped);
+  return !stopped();
+}
+
+
 void LogTo(const std::function<void(absl::string_view)>& log, absl::string_view prefix,
            absl::string_view line) {
   if (log) {
@@ -172,17 +190,7 @@ OutboxCounters EpisodeOutbox::counters() const {
 }
 
 bool EpisodeOutbox::Backoff(absl::Duration backoff) {
-  absl::Time until;
-  {
-    absl::MutexLock lock(&mu_);
-    until = absl::Now() + Jittered(backoff, rng_);
-  }
-  const auto stopping = [this] {
-    absl::MutexLock lock(&mu_);
-    return stopping_;
-  };
-  WaitPollingChannel(channel_.get(), until, stopping);
-  return !stopping();
+  return PollingBackoff(channel_.get(), &mu_, &stopping_, &rng_, backoff);
 }
 
 void EpisodeOutbox::SenderLoop() {
@@ -419,17 +427,7 @@ WatcherCounters WeightWatcher::counters() const {
 }
 
 bool WeightWatcher::Backoff(absl::Duration backoff) {
-  absl::Time until;
-  {
-    absl::MutexLock lock(&mu_);
-    until = absl::Now() + Jittered(backoff, rng_);
-  }
-  const auto stopping = [this] {
-    absl::MutexLock lock(&mu_);
-    return stopping_;
-  };
-  WaitPollingChannel(channel_.get(), until, stopping);  // see there: a reconnect needs polling
-  return !stopping();
+  return PollingBackoff(channel_.get(), &mu_, &stopping_, &rng_, backoff);
 }
 
 void WeightWatcher::StreamLoop() {
