@@ -433,6 +433,7 @@ void ActingLoop::RefreshWeights() {
 }  // namespace
 
 absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) {
+  KeepFreedReceiveBuffers();
   torch::set_num_threads(c.threads);
   const std::string actor_id = absl::StrCat("actor-", o.index);
   const uint64_t incarnation = IncarnationOf(o);

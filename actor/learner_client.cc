@@ -1,5 +1,7 @@
 #include "actor/learner_client.h"
 
+#include <malloc.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <utility>
@@ -60,6 +62,11 @@ void LogTo(const std::function<void(absl::string_view)>& log, absl::string_view 
 }
 
 }  // namespace
+
+void KeepFreedReceiveBuffers() {
+  mallopt(M_MMAP_THRESHOLD, 32 << 20);
+  mallopt(M_TRIM_THRESHOLD, 128 << 20);
+}
 
 std::shared_ptr<grpc::Channel> CreateLearnerChannel(const std::string& target,
                                                     const ChannelSecurity& security,

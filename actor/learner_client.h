@@ -47,6 +47,13 @@ std::shared_ptr<grpc::Channel> CreateLearnerChannel(
     const std::string& target, const ChannelSecurity& security = ChannelSecurity::Plaintext(),
     int max_receive_message_bytes = 4 << 20);
 
+// Process-wide, once at start: glibc keeps freed blocks up to 32 MiB on its heap rather than
+// mapping each anew, and returns free memory to the system only past 128 MiB. A process that
+// receives weight versions (109 MB for Mistral-7B's LoRA, in gRPC read buffers of up to 4 MiB)
+// otherwise page-faults and zeroes every buffer again; `viper bench intake`'s watchers took 7-15 %
+// longer without it.
+void KeepFreedReceiveBuffers();
+
 struct RetryOptions {
   absl::Duration initial_backoff = absl::Milliseconds(50);
   absl::Duration max_backoff = absl::Seconds(5);

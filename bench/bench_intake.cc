@@ -2,9 +2,10 @@
 // with a channel each, realistic episodes: 30 steps, 30 candidates of ~8 tokens, 60-word
 // captions; no model) submit to a learner process (this binary with --serve-learner: the real
 // EpisodeIntake with fdatasync, LearnerServer and WeightPublisher, without the training loop);
-// then synthetic weight watchers (the real WatchWeights stream, chunks parsed and counted, not
-// assembled) receive one Mistral-7B-sized LoRA version, next to a raw TCP fan-out of the same
-// bytes from another process on the same loopback (the bandwidth limit).
+// then synthetic weight watchers (the real WatchWeights stream, messages counted, not parsed or
+// assembled; in one process per core) receive one Mistral-7B-sized LoRA version, next to a raw
+// TCP fan-out of the same bytes from another process on the same loopback (the bandwidth limit),
+// sent once from a buffer the version's size and once from a 1 MiB buffer that stays in cache.
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <signal.h>
@@ -23,10 +24,12 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "absl/synchronization/barrier.h"
+#include "absl/synchronization/blocking_counter.h"
 #include "absl/synchronization/mutex.h"
 #include "actor/learner_client.h"
 #include "grpcpp/impl/rpc_method.h"
 #include "grpcpp/support/byte_buffer.h"
+#include "grpcpp/support/client_callback.h"
 #include "grpcpp/support/sync_stream.h"
 #include "bench/bench_commands.h"
 #include "bench/mistral_lora.h"
@@ -79,8 +82,11 @@ int ServeLearner(const std::string& dir, const std::string& port_file) {
   return 0;
 }
 
-// The bandwidth limit: each connection that sends one byte gets `bytes` bytes from one shared
-// buffer (a thread per connection, as gRPC's synchronous server gives a thread per stream).
+// The bandwidth limit: each connection gets `bytes` bytes, a thread per connection, as a plain
+// TCP server would send them. The first byte a receiver sends picks the source: 'v' the version's
+// serialized chunks from one buffer of the version's size (the memory the learner sends from),
+// 'c' one 1 MiB buffer sent again and again (it stays in the CPU's cache, which no sender of a
+// 109 MB version has: the figure an earlier baseline used).
 int ServeRaw(int64_t bytes, const std::string& port_file) {
   const int listener = socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in address{};
@@ -91,18 +97,29 @@ int ServeRaw(int64_t bytes, const std::string& port_file) {
       getsockname(listener, reinterpret_cast<sockaddr*>(&address), &length) != 0) {
     return Fail(absl::UnavailableError("raw sender: cannot listen on loopback"));
   }
+  static const std::string cached(1 << 20, 'w');
+  static const std::string version = [] {
+    std::string all;
+    protocol::ForEachWeightsChunk(Mistral7bLora(1), protocol::kMaxWeightsChunkBytes, [&](const v1::WeightsChunk& c) {
+      all += c.SerializeAsString();
+      return true;
+    });
+    return all;
+  }();
   if (auto s = WriteFileAtomically(port_file, absl::StrCat(ntohs(address.sin_port), "\n")); !s.ok()) return Fail(s);
-  static const std::string buffer(1 << 20, 'w');
   while (true) {
     const int fd = accept(listener, nullptr, nullptr);
     if (fd < 0) continue;
     std::thread([fd, bytes] {
-      char go;
-      if (read(fd, &go, 1) == 1) {
-        for (int64_t left = bytes; left > 0;) {
-          const ssize_t n = write(fd, buffer.data(), static_cast<size_t>(std::min<int64_t>(left, buffer.size())));
+      char source;
+      if (read(fd, &source, 1) == 1) {
+        const std::string& buffer = source == 'v' ? version : cached;
+        for (int64_t sent = 0; sent < bytes;) {
+          const size_t at = static_cast<size_t>(sent % static_cast<int64_t>(buffer.size()));
+          const ssize_t n = write(fd, buffer.data() + at,
+                                  static_cast<size_t>(std::min<int64_t>(bytes - sent, buffer.size() - at)));
           if (n <= 0) break;
-          left -= n;
+          sent += n;
         }
       }
       close(fd);
@@ -232,64 +249,136 @@ nlohmann::json RunIntake(const std::string& target, pid_t learner, int actors, d
   return out;
 }
 
-// W watchers already holding `have`; SIGUSR1 makes the learner publish have+1; the time until
-// every watcher has its last chunk. Watchers read the stream's messages as raw bytes (no parse,
-// no assembly), as the raw TCP receivers do: on one machine the receivers share the learner's
-// cores, and what is measured is the learner's delivery. `version_wire_bytes` is the serialized
-// size of one version, how a watcher knows it has all of it.
-absl::StatusOr<nlohmann::json> RunBroadcast(const std::string& target, pid_t learner, int watchers, int64_t have,
-                                            int64_t version_wire_bytes) {
-  RssSampler rss(learner);
-  std::atomic<int> connected{0}, done{0};
-  std::atomic<int64_t> data_bytes{0};
-  std::vector<double> finished(watchers, 0);
-  std::vector<std::unique_ptr<grpc::ClientContext>> contexts(watchers);
-  std::vector<std::thread> threads;
-  Clock::time_point t0 = Clock::now() + std::chrono::hours(1);
-  absl::Mutex t0_mu;
+int64_t NowNanos() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now().time_since_epoch()).count();
+}
+
+// One synthetic watcher: a WatchWeights stream on its own channel (its own connection, as an
+// actor on another machine has), read as raw messages (no parse, no assembly, as the raw TCP
+// receivers read) until one whole version (`version_wire_bytes`) has arrived. Callback API: a
+// process of many watchers needs no thread per stream.
+class SyntheticWatcher : public grpc::ClientReadReactor<grpc::ByteBuffer> {
+ public:
+  SyntheticWatcher(const std::string& target, int64_t have, int64_t version_wire_bytes, absl::BlockingCounter* done)
+      : channel_(actor::CreateLearnerChannel(target, ChannelSecurity::Plaintext(), 4 << 20)),
+        version_wire_bytes_(version_wire_bytes),
+        done_(done) {
+    request_.set_protocol_version(protocol::kLearnerProtocolVersion);
+    request_.set_have_version(have);
+    static const grpc::internal::RpcMethod kWatch("/viper.learner.v1.LearnerService/WatchWeights",
+                                                  grpc::internal::RpcMethod::SERVER_STREAMING);
+    grpc::internal::ClientCallbackReaderFactory<grpc::ByteBuffer>::Create(channel_.get(), kWatch, &context_,
+                                                                          &request_, this);
+    StartRead(&message_);
+    StartCall();
+  }
+  int64_t finished_ns() const { return finished_ns_; }
+  int64_t bytes() const { return bytes_; }
+
+  void OnReadDone(bool ok) override {
+    if (ok) bytes_ += static_cast<int64_t>(message_.Length());
+    message_.Clear();
+    if (ok && bytes_ < version_wire_bytes_) {
+      StartRead(&message_);
+      return;
+    }
+    finished_ns_ = NowNanos();
+    context_.TryCancel();
+  }
+  void OnDone(const grpc::Status& /*status*/) override { done_->DecrementCount(); }
+
+ private:
+  std::shared_ptr<grpc::Channel> channel_;
+  grpc::ClientContext context_;
+  v1::WatchRequest request_;
+  grpc::ByteBuffer message_;
+  const int64_t version_wire_bytes_;
+  absl::BlockingCounter* const done_;
+  int64_t finished_ns_ = 0, bytes_ = 0;
+};
+
+// A process of `watchers` synthetic watchers holding `have`, as actors on other machines would
+// hold them. Writes `ready_file` once every stream is started, then, when every stream has its
+// version, one line per stream to `result_file`: the steady clock's nanoseconds at its last chunk
+// and its bytes.
+int ServeWatchers(const std::string& target, int watchers, int64_t have, int64_t version_wire_bytes,
+                  const std::string& ready_file, const std::string& result_file) {
+  actor::KeepFreedReceiveBuffers();  // as an actor process does
+  absl::BlockingCounter done(watchers);
+  std::vector<std::unique_ptr<SyntheticWatcher>> streams;
   for (int w = 0; w < watchers; ++w) {
-    contexts[w] = std::make_unique<grpc::ClientContext>();
-    threads.emplace_back([&, w] {
-      std::shared_ptr<grpc::Channel> channel =
-          actor::CreateLearnerChannel(target, ChannelSecurity::Plaintext(), 4 << 20);
-      v1::WatchRequest request;
-      request.set_protocol_version(protocol::kLearnerProtocolVersion);
-      request.set_have_version(have);
-      static const grpc::internal::RpcMethod kWatch("/viper.learner.v1.LearnerService/WatchWeights",
-                                                    grpc::internal::RpcMethod::SERVER_STREAMING);
-      std::unique_ptr<grpc::ClientReader<grpc::ByteBuffer>> reader(
-          grpc::internal::ClientReaderFactory<grpc::ByteBuffer>::Create(channel.get(), kWatch, contexts[w].get(), request));
-      connected.fetch_add(1);
-      grpc::ByteBuffer message;
-      int64_t bytes = 0;
-      while (bytes < version_wire_bytes && reader->Read(&message)) bytes += static_cast<int64_t>(message.Length());
-      absl::MutexLock lock(&t0_mu);
-      finished[w] = SecondsSince(t0);
-      data_bytes.fetch_add(bytes);
-      contexts[w]->TryCancel();
-      done.fetch_add(1);
-    });
+    streams.push_back(std::make_unique<SyntheticWatcher>(target, have, version_wire_bytes, &done));
+  }
+  if (auto s = WriteFileAtomically(ready_file, "ready\n"); !s.ok()) return Fail(s);
+  done.Wait();
+  std::string lines;
+  for (const auto& w : streams) absl::StrAppend(&lines, w->finished_ns(), " ", w->bytes(), "\n");
+  if (auto s = WriteFileAtomically(result_file, lines); !s.ok()) return Fail(s);
+  return 0;
+}
+
+// W watchers already holding `have`, spread over `max_processes` processes (one gRPC client
+// process reads all its connections through about one core's worth of poller, where actors on
+// their own machines each have their own; the raw receivers' threads use every core); SIGUSR1 makes the learner publish have+1; the time until every
+// watcher has its last chunk. What is measured is the learner's delivery: on one machine the
+// receivers share the learner's cores.
+absl::StatusOr<nlohmann::json> RunBroadcast(const std::string& target, pid_t learner, int watchers, int64_t have,
+                                            int64_t version_wire_bytes, const std::string& dir, int max_processes) {
+  RssSampler rss(learner);
+  const int processes = std::max(1, std::min(watchers, max_processes));
+  struct Child {
+    pid_t pid;
+    std::string ready, result;
+  };
+  std::vector<Child> children;
+  for (int i = 0; i < processes; ++i) {
+    const int streams = watchers / processes + (i < watchers % processes ? 1 : 0);
+    const std::string stem = absl::StrCat(dir, "/watchers-", watchers, "-", i);
+    children.push_back({supervisor::SpawnSelf({"viper", "bench", "intake", "--serve-watchers", absl::StrCat(streams),
+                                               "--target", target, "--have", absl::StrCat(have), "--wire-bytes",
+                                               absl::StrCat(version_wire_bytes), "--port-file", stem + ".ready",
+                                               "--result-file", stem + ".result"},
+                                              stem + ".log"),
+                        stem + ".ready", stem + ".result"});
+  }
+  for (const Child& c : children) {
+    for (int waited_ms = 0; !std::filesystem::exists(c.ready); waited_ms += 20) {
+      if (waited_ms > 120000 || waitpid(c.pid, nullptr, WNOHANG) == c.pid) {
+        for (const Child& k : children) kill(k.pid, SIGKILL);
+        return absl::UnavailableError(absl::StrCat("a watcher process did not open its streams: see ", c.ready, ".log"));
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
   }
   // Every stream open and waiting (the server has no version above `have` to send yet).
-  while (connected.load() < watchers) std::this_thread::sleep_for(std::chrono::milliseconds(20));
   std::this_thread::sleep_for(std::chrono::milliseconds(500 + watchers * 5));
-  {
-    absl::MutexLock lock(&t0_mu);
-    t0 = Clock::now();
-  }
+  const int64_t t0 = NowNanos();
   kill(learner, SIGUSR1);
-  for (auto& t : threads) t.join();
+  int64_t last_ns = t0, data_bytes = 0;
+  for (const Child& c : children) {
+    int status = 0;
+    waitpid(c.pid, &status, 0);
+    absl::StatusOr<std::string> text = ReadTextFile(c.result);
+    if (!WIFEXITED(status) || WEXITSTATUS(status) != 0 || !text.ok()) {
+      return absl::InternalError(absl::StrCat("a watcher process failed (see ", c.result, ".log)"));
+    }
+    for (absl::string_view line : absl::StrSplit(*text, '\n', absl::SkipEmpty())) {
+      std::vector<std::string> fields = absl::StrSplit(line, ' ');
+      last_ns = std::max<int64_t>(last_ns, std::stoll(fields[0]));
+      data_bytes += std::stoll(fields[1]);
+    }
+  }
   rss.Stop();
-  const double seconds = *std::max_element(finished.begin(), finished.end());
-  nlohmann::json out = {{"watchers", watchers}, {"seconds", seconds},
-                        {"wire_bytes_per_watcher", data_bytes.load() / watchers},
-                        {"gbit_per_s", data_bytes.load() * 8.0 / seconds / 1e9}};
+  const double seconds = (last_ns - t0) / 1e9;
+  nlohmann::json out = {{"watchers", watchers}, {"watcher_processes", processes}, {"seconds", seconds},
+                        {"wire_bytes_per_watcher", data_bytes / watchers},
+                        {"gbit_per_s", data_bytes * 8.0 / seconds / 1e9}};
   out.update(rss.Json());
   return out;
 }
 
-// The same fan-out as raw TCP from the raw sender process.
-nlohmann::json RunRawFanOut(int port, int watchers, int64_t bytes) {
+// The same fan-out as raw TCP from the raw sender process; `source` as ServeRaw reads it.
+nlohmann::json RunRawFanOut(int port, int watchers, int64_t bytes, char source) {
   std::vector<int> fds(watchers, -1);
   for (int w = 0; w < watchers; ++w) {
     fds[w] = socket(AF_INET, SOCK_STREAM, 0);
@@ -305,7 +394,7 @@ nlohmann::json RunRawFanOut(int port, int watchers, int64_t bytes) {
   for (int w = 0; w < watchers; ++w) {
     threads.emplace_back([&, w] {
       std::vector<char> buffer(1 << 20);
-      if (write(fds[w], "g", 1) != 1) return;
+      if (write(fds[w], &source, 1) != 1) return;
       for (ssize_t n; (n = read(fds[w], buffer.data(), buffer.size())) > 0;) received.fetch_add(n);
       close(fds[w]);
     });
@@ -349,12 +438,23 @@ int BenchIntake(const Args& args) {
   p.AddString("serve-learner", "", "(internal) run the learner side in this folder");
   p.AddString("serve-raw", "", "(internal) run the raw TCP sender; the port goes to --port-file");
   p.AddInt("raw-bytes", 0, "(internal) bytes the raw sender sends per connection");
-  p.AddString("port-file", "", "(internal) where a server writes its port");
+  p.AddString("port-file", "", "(internal) where a server writes its port (watchers: that they are ready)");
+  p.AddInt("watcher-processes", std::max(1u, std::thread::hardware_concurrency()),
+           "processes the watchers are spread over (default: one per core, as the raw receivers' threads use every core)");
+  p.AddInt("serve-watchers", 0, "(internal) run this many weight watchers");
+  p.AddString("target", "", "(internal) the learner the watchers watch");
+  p.AddInt("have", 0, "(internal) the version the watchers hold");
+  p.AddInt("wire-bytes", 0, "(internal) the serialized size of one version");
+  p.AddString("result-file", "", "(internal) where the watchers write their finish times");
   p.AddBool("json", "print JSON");
   int code = 0;
   if (!ParseOrExit(p, args, &code)) return code;
   if (!p.GetString("serve-learner").empty()) return ServeLearner(p.GetString("serve-learner"), p.GetString("port-file"));
   if (!p.GetString("serve-raw").empty()) return ServeRaw(p.GetInt("raw-bytes"), p.GetString("port-file"));
+  if (p.GetInt("serve-watchers") > 0) {
+    return ServeWatchers(p.GetString("target"), static_cast<int>(p.GetInt("serve-watchers")), p.GetInt("have"),
+                         p.GetInt("wire-bytes"), p.GetString("port-file"), p.GetString("result-file"));
+  }
 
   const std::string dir = (std::filesystem::temp_directory_path() / absl::StrCat("viper-bench-intake-", getpid())).string();
   std::filesystem::create_directories(dir);
@@ -394,11 +494,18 @@ int BenchIntake(const Args& args) {
   out["wire_bytes_per_version"] = wire_bytes;
   int64_t have = 0;
   for (int watchers : Counts(p.GetString("watchers"))) {
-    absl::StatusOr<nlohmann::json> grpc_row = RunBroadcast(target, learner, watchers, have++, wire_bytes);
+    absl::StatusOr<nlohmann::json> grpc_row = RunBroadcast(target, learner, watchers, have++, wire_bytes, dir,
+                                                               static_cast<int>(p.GetInt("watcher-processes")));
     if (!grpc_row.ok()) return Fail(grpc_row.status());
-    nlohmann::json raw_row = RunRawFanOut(*raw_port, watchers, wire_bytes);
-    nlohmann::json row = {{"watchers", watchers}, {"grpc", *grpc_row}, {"raw_tcp", raw_row},
-                          {"fraction_of_raw", (*grpc_row)["gbit_per_s"].get<double>() / raw_row["gbit_per_s"].get<double>()}};
+    nlohmann::json raw_row = RunRawFanOut(*raw_port, watchers, wire_bytes, 'v');
+    nlohmann::json cached_row = RunRawFanOut(*raw_port, watchers, wire_bytes, 'c');
+    const double grpc_gbit = (*grpc_row)["gbit_per_s"].get<double>();
+    nlohmann::json row = {{"watchers", watchers},
+                          {"grpc", *grpc_row},
+                          {"raw_tcp", raw_row},
+                          {"raw_tcp_cached_buffer", cached_row},
+                          {"fraction_of_raw", grpc_gbit / raw_row["gbit_per_s"].get<double>()},
+                          {"fraction_of_raw_cached_buffer", grpc_gbit / cached_row["gbit_per_s"].get<double>()}};
     if (!p.GetBool("json")) std::cerr << row.dump() << std::endl;
     out["broadcast"].push_back(row);
   }

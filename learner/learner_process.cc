@@ -262,6 +262,9 @@ class LearnerLoop {
   absl::Status Resume();
   // Ranks other than 0: run each update rank 0 broadcasts, until the empty message.
   absl::Status FollowRankZero();
+  // The trainer's update, whose gradients are summed across ranks: UNAVAILABLE, naming the
+  // lost rank, when the group breaks mid-update.
+  absl::StatusOr<PpoStats> TrainStep(const std::vector<protocol::Episode>& episodes, uint64_t seed);
   // Set-up on rank 0 only.
   absl::Status OpenLedger();
   absl::Status StartServing();
@@ -372,15 +375,23 @@ absl::Status LearnerLoop::Resume() {
 
 absl::Status LearnerLoop::FollowRankZero() {
   while (true) {
-    const std::string bytes = collective_->BroadcastBytes("");
+    VIPER_ASSIGN_OR_RETURN(const std::string bytes, collective_->BroadcastBytes(""));
     if (bytes.empty()) return absl::OkStatus();
     uint64_t seed = 0;
     std::vector<protocol::Episode> episodes;
     if (!DeserializeBatch(bytes, &episodes, &seed)) {
       return absl::DataLossError("rank 0 sent an unreadable batch");
     }
-    VIPER_ASSIGN_OR_RETURN(auto stats, trainer_->Update(episodes, seed));
+    VIPER_ASSIGN_OR_RETURN(auto stats, TrainStep(episodes, seed));
     Say(absl::StrFormat("rank %d: update on %d samples", o_.rank, stats.samples));
+  }
+}
+
+absl::StatusOr<PpoStats> LearnerLoop::TrainStep(const std::vector<protocol::Episode>& episodes, uint64_t seed) {
+  try {
+    return trainer_->Update(episodes, seed);
+  } catch (const CollectiveLostError& e) {
+    return absl::UnavailableError(e.what());
   }
 }
 
@@ -574,9 +585,9 @@ void LearnerLoop::AdmitLockstep(protocol::Episode&& e, LockstepBatch* lockstep, 
 absl::StatusOr<UpdateRecord> LearnerLoop::Update(const Batch& batch) {
   const auto t0 = Clock::now();
   const uint64_t seed = MixSeed(c_.seed, state_.rng_counter++) & 0xffffffffu;
-  if (collective_) collective_->BroadcastBytes(SerializeBatch(batch.episodes, seed));
+  if (collective_) VIPER_RETURN_IF_ERROR(collective_->BroadcastBytes(SerializeBatch(batch.episodes, seed)).status());
   UpdateRecord r;
-  VIPER_ASSIGN_OR_RETURN(r.stats, trainer_->Update(batch.episodes, seed));
+  VIPER_ASSIGN_OR_RETURN(r.stats, TrainStep(batch.episodes, seed));
   r.update_seconds = Seconds(Clock::now() - t0);
   const double cycle_s = Seconds(Clock::now() - collect_start_);
   collect_start_ = Clock::now();
@@ -664,7 +675,7 @@ absl::Status LearnerLoop::Finish() {
   if (last_checkpoint_ != state_.updates) {
     VIPER_RETURN_IF_ERROR(Checkpoint(intake_->consumed_offset()));
   }
-  if (collective_) collective_->BroadcastBytes("");  // the other ranks' end
+  if (collective_) VIPER_RETURN_IF_ERROR(collective_->BroadcastBytes("").status());  // the other ranks' end
   server_->Shutdown();
   Say(absl::StrFormat("learner: done at update %d (version %d)", state_.updates,
                       state_.policy_version));

@@ -379,7 +379,37 @@ TEST_F(PpoTest, OneGlooRankReducesAndBroadcasts) {
   torch::Tensor t = torch::arange(5, torch::kFloat32);
   (*c)->AllReduceSum(t);
   EXPECT_TRUE(torch::equal(t, torch::arange(5, torch::kFloat32)));
-  EXPECT_EQ((*c)->BroadcastBytes("weights"), "weights");
+  EXPECT_EQ(*(*c)->BroadcastBytes("weights"), "weights");
+}
+
+// Each Gloo rank listens on the interface that reaches rank 0's store, found by the route there,
+// not by resolving rank 0's name to one of its own addresses (which fails in another pod).
+TEST_F(PpoTest, GlooRanksListenOnTheInterfaceTowardRankZero) {
+  absl::StatusOr<std::string> loopback = LocalAddressToward("127.0.0.1", 50071);
+  ASSERT_TRUE(loopback.ok()) << loopback.status();
+  EXPECT_EQ(*loopback, "127.0.0.1");
+  absl::StatusOr<std::string> lost = LocalAddressToward("no-such-learner.invalid", 50071);
+  EXPECT_EQ(lost.status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_THAT(std::string(lost.status().message()),
+              ::testing::HasSubstr("cannot resolve 'no-such-learner.invalid' (rank 0's host)"));
+}
+
+// A rank whose peer goes away gets a Status (and the trainer's reduction an exception the
+// learner turns into one), not an uncaught gloo::IoException that ends the process.
+TEST_F(PpoTest, ARankWhosePeerStopsGetsAnErrorNamingTheLoss) {
+  const int port = FreePort();
+  absl::StatusOr<std::unique_ptr<Collective>> ranks[2];
+  std::thread r1([&] { ranks[1] = Collective::Connect("127.0.0.1", port, 1, 2, /*timeout_s=*/10); });
+  ranks[0] = Collective::Connect("127.0.0.1", port, 0, 2, /*timeout_s=*/10);
+  r1.join();
+  ASSERT_TRUE(ranks[0].ok()) << ranks[0].status();
+  ASSERT_TRUE(ranks[1].ok()) << ranks[1].status();
+  ranks[0]->reset();  // rank 0 stops: its store and its Gloo pairs close
+  absl::StatusOr<std::string> batch = (*ranks[1])->BroadcastBytes("");
+  EXPECT_EQ(batch.status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_THAT(std::string(batch.status().message()), ::testing::HasSubstr("learner rank 1 of 2: lost the other ranks"));
+  torch::Tensor t = torch::ones({2});
+  EXPECT_THROW((*ranks[1])->AllReduceSum(t), CollectiveLostError);
 }
 
 // Issue acceptance criterion: R data-parallel ranks make the same update as one rank.
@@ -415,7 +445,7 @@ void ExpectTwoRanksMatchOne(const PpoOptions& o) {
     }
     Collective* coll = c->get();
     // The plumbing the learner uses besides the gradient sum.
-    broadcast[rank] = coll->BroadcastBytes(rank == 0 ? std::string("batch\0bytes", 11) : std::string("ignored"));
+    broadcast[rank] = coll->BroadcastBytes(rank == 0 ? std::string("batch\0bytes", 11) : std::string("ignored")).value();
     auto t = torch::full({3}, static_cast<float>(rank + 1));
     coll->AllReduceSum(t);
     reduced[rank] = t[2].item<float>();
