@@ -180,12 +180,25 @@ struct LearnerLink {
 };
 
 // Acting starts with the learner's weights, not the initial LoRA: waits up to 5 minutes for the
-// first version and applies it to `policy`.
+// first version and applies it to `policy`. nullptr when `stop` is raised first (SIGTERM while
+// the learner is unreachable or refuses this actor must still end the process).
 absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> WaitForFirstWeights(
-    WeightWatcher* watcher, agent::Policy* policy) {
-  VIPER_ASSIGN_OR_RETURN(auto first, watcher->WaitForVersion(0, absl::Minutes(5)));
-  if (first == nullptr)
-    return absl::DeadlineExceededError("no weights from the learner within 5 minutes");
+    WeightWatcher* watcher, agent::Policy* policy, const std::atomic<bool>* stop) {
+  const absl::Time deadline = absl::Now() + absl::Minutes(5);
+  std::shared_ptr<const protocol::WeightSet> first;
+  while (first == nullptr) {
+    if (stop != nullptr && stop->load()) return nullptr;
+    absl::StatusOr<std::shared_ptr<const protocol::WeightSet>> got =
+        watcher->WaitForVersion(0, std::min(absl::Milliseconds(500), deadline - absl::Now()));
+    if (got.ok()) {
+      first = *got;
+    } else if (!absl::IsDeadlineExceeded(got.status())) {
+      return got.status();
+    } else if (absl::Now() >= deadline) {
+      return absl::DeadlineExceededError(
+          "no weights from the learner within 5 minutes (the weights stream lines above say why)");
+    }
+  }
   VIPER_RETURN_IF_ERROR(agent::ApplyWeights(policy, *first));
   return first;
 }
@@ -448,7 +461,8 @@ absl::Status RunActor(const config::RunConfig& c, const ActorProcessOptions& o) 
   LearnerLink learner(c, security, actor_id, [&](absl::string_view l) {
     SayProgress(o, absl::StrCat(actor_id, ": ", l));
   });
-  VIPER_ASSIGN_OR_RETURN(auto first, WaitForFirstWeights(&learner.watcher, policy.get()));
+  VIPER_ASSIGN_OR_RETURN(auto first, WaitForFirstWeights(&learner.watcher, policy.get(), o.stop));
+  if (first == nullptr) return absl::OkStatus();  // stopped before acting
   const int64_t version = first->version;
 
   Perception perception = MakePerception(c, security);

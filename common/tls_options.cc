@@ -14,6 +14,10 @@ absl::Status TlsOptions::Validate() const {
         "tls.ca_file is empty, so TLS is off, but tls.cert_file, tls.mutual or tls.server_name is set: "
         "name the CA file to turn TLS on");
   }
+  if (bind_actor_ids && !mutual) {
+    return absl::InvalidArgumentError(
+        "tls.bind_actor_ids needs tls.mutual: true (actors are told apart by their client certificates)");
+  }
   return absl::OkStatus();
 }
 
@@ -36,13 +40,17 @@ absl::StatusOr<TlsOptions> ParseTlsSection(const YAML::Node& root, absl::string_
         tls.server_name = kv.second.as<std::string>();
       } else if (key == "mutual") {
         tls.mutual = kv.second.as<bool>();
+      } else if (key == "bind_actor_ids") {
+        tls.bind_actor_ids = kv.second.as<bool>();
       } else {
-        return absl::InvalidArgumentError(absl::StrCat(
-            source, ": unknown key tls.", key, " (known: ca_file, cert_file, key_file, mutual, server_name)"));
+        return absl::InvalidArgumentError(absl::StrCat(source, ": unknown key tls.", key,
+                                                       " (known: ca_file, cert_file, key_file, mutual, "
+                                                       "server_name, bind_actor_ids)"));
       }
     } catch (const YAML::Exception&) {
+      const bool flag = key == "mutual" || key == "bind_actor_ids";
       return absl::InvalidArgumentError(
-          absl::StrCat(source, ": tls.", key, " must be ", key == "mutual" ? "true or false" : "a string"));
+          absl::StrCat(source, ": tls.", key, " must be ", flag ? "true or false" : "a string"));
     }
   }
   if (absl::Status s = tls.Validate(); !s.ok()) return absl::InvalidArgumentError(absl::StrCat(source, ": ", s.message()));

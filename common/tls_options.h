@@ -21,10 +21,14 @@ struct TlsOptions {
   // Clients: the name the server's certificate must carry, when it is not the target's host
   // (e.g. connecting through a relay or by IP address). Empty: the target's host.
   std::string server_name;
+  // The learner, under mutual TLS: an actor's episodes (and its weight stream, when it names
+  // itself) must come with a client certificate that names that actor, "actor-<index>", as its
+  // subject CN or a DNS subjectAltName; otherwise any certificate holder may send as any actor.
+  bool bind_actor_ids = false;
 
   bool enabled() const { return !ca_file.empty(); }
   // Consistency only (files are read when credentials are made): a certificate needs its key,
-  // mutual needs TLS on.
+  // mutual needs TLS on, bind_actor_ids needs mutual.
   absl::Status Validate() const;
 };
 
@@ -37,7 +41,7 @@ class Node;
 namespace viper {
 
 // The top-level `tls:` section of a YAML config (keys ca_file, cert_file, key_file, mutual,
-// server_name); default options when the section is absent. Errors name `source` and the key.
+// server_name, bind_actor_ids); default options when the section is absent. Errors name `source` and the key.
 absl::StatusOr<TlsOptions> ParseTlsSection(const YAML::Node& root, absl::string_view source);
 
 }  // namespace viper

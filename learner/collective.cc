@@ -38,7 +38,8 @@ absl::StatusOr<std::string> LocalAddressToward(const std::string& host, int port
   addrinfo* found = nullptr;
   const std::string service = std::to_string(port);
   if (int e = getaddrinfo(host.c_str(), service.c_str(), &hints, &found); e != 0) {
-    return absl::UnavailableError(absl::StrCat("cannot resolve '", host, "' (rank 0's host): ", gai_strerror(e)));
+    return absl::UnavailableError(
+        absl::StrCat("cannot resolve '", host, "' (rank 0's host): ", gai_strerror(e)));
   }
   std::string error = "no address";
   for (addrinfo* a = found; a != nullptr; a = a->ai_next) {
@@ -49,8 +50,8 @@ absl::StatusOr<std::string> LocalAddressToward(const std::string& host, int port
     char text[NI_MAXHOST] = {};
     const bool ok = connect(fd, a->ai_addr, a->ai_addrlen) == 0 &&
                     getsockname(fd, reinterpret_cast<sockaddr*>(&local), &length) == 0 &&
-                    getnameinfo(reinterpret_cast<sockaddr*>(&local), length, text, sizeof(text), nullptr, 0,
-                                NI_NUMERICHOST) == 0;
+                    getnameinfo(reinterpret_cast<sockaddr*>(&local), length, text, sizeof(text),
+                                nullptr, 0, NI_NUMERICHOST) == 0;
     if (!ok) error = std::strerror(errno);
     close(fd);
     if (ok) {
@@ -59,7 +60,8 @@ absl::StatusOr<std::string> LocalAddressToward(const std::string& host, int port
     }
   }
   freeaddrinfo(found);
-  return absl::UnavailableError(absl::StrCat("no route from this machine to '", host, "' (rank 0's host): ", error));
+  return absl::UnavailableError(
+      absl::StrCat("no route from this machine to '", host, "' (rank 0's host): ", error));
 }
 
 struct Collective::Impl {
@@ -72,9 +74,10 @@ Collective::~Collective() = default;
 namespace {
 
 // The device this rank's Gloo pairs listen on (see Collective::Connect).
-absl::StatusOr<std::shared_ptr<::gloo::transport::Device>> MakeGlooDevice(const std::string& store_host,
-                                                                        int store_port) {
-  if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME"); ifname != nullptr && *ifname != '\0') {
+absl::StatusOr<std::shared_ptr<::gloo::transport::Device>> MakeGlooDevice(
+    const std::string& store_host, int store_port) {
+  if (const char* ifname = std::getenv("GLOO_SOCKET_IFNAME");
+      ifname != nullptr && *ifname != '\0') {
     return c10d::ProcessGroupGloo::createDeviceForInterface(ifname);
   }
   absl::StatusOr<std::string> local = LocalAddressToward(store_host, store_port);
@@ -108,14 +111,16 @@ absl::StatusOr<std::unique_ptr<Collective>> Collective::Connect(const std::strin
     so.timeout = timeout;
     c->impl_->store = c10::make_intrusive<c10d::TCPStore>(host, so);
     if (backend == CollectiveBackend::kGloo) {
-      absl::StatusOr<std::shared_ptr<::gloo::transport::Device>> device = MakeGlooDevice(host, port);
+      absl::StatusOr<std::shared_ptr<::gloo::transport::Device>> device =
+          MakeGlooDevice(host, port);
       if (!device.ok()) {
-        return absl::UnavailableError(absl::StrCat("c10d gloo rank ", rank, " of ", world_size, ": ",
-                                                   device.status().message()));
+        return absl::UnavailableError(absl::StrCat("c10d gloo rank ", rank, " of ", world_size,
+                                                   ": ", device.status().message()));
       }
       auto options = c10d::ProcessGroupGloo::Options::create(timeout);
       options->devices.push_back(*device);
-      c->impl_->group = c10::make_intrusive<c10d::ProcessGroupGloo>(c->impl_->store, rank, world_size, options);
+      c->impl_->group =
+          c10::make_intrusive<c10d::ProcessGroupGloo>(c->impl_->store, rank, world_size, options);
     } else {
 #if VIPER_WITH_CUDA
       const int device_index = rank % static_cast<int>(torch::cuda::device_count());
@@ -132,8 +137,9 @@ absl::StatusOr<std::unique_ptr<Collective>> Collective::Connect(const std::strin
 }
 
 std::string Collective::LostMessage(const std::exception& e) const {
-  return absl::StrCat("learner rank ", rank_, " of ", world_size_, ": lost the other ranks (", CollectiveBackendName(backend_),
-                      "; rank 0's store at ", store_address_, "; did a rank stop?): ", e.what());
+  return absl::StrCat("learner rank ", rank_, " of ", world_size_, ": lost the other ranks (",
+                      CollectiveBackendName(backend_), "; rank 0's store at ", store_address_,
+                      "; did a rank stop?): ", e.what());
 }
 
 void Collective::AllReduceSum(torch::Tensor& t) {

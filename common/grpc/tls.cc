@@ -7,6 +7,9 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "absl/time/clock.h"
+#include "grpc/grpc_security_constants.h"
 #include "common/file_io.h"
 #include "common/grpc/tls_probe.h"
 
@@ -82,13 +85,28 @@ std::string DescribeServerTransport(const TlsOptions& tls, const std::string& ad
                                  : std::string("; clients are not asked for certificates"));
 }
 
+namespace {
+
+// A verdict only when two probes a second apart agree: a server killed or restarting while one
+// probe runs (it accepts, then closes) must not read as a TLS problem, which ends the client.
+TlsProbeResult ConfirmedProbe(const std::string& target, const TlsOptions& tls) {
+  const TlsProbeResult first = ProbeTls(target, tls, absl::Seconds(3));
+  if (first.detail.empty()) return first;
+  absl::SleepFor(absl::Seconds(1));
+  TlsProbeResult second = ProbeTls(target, tls, absl::Seconds(3));
+  if (second.verdict != first.verdict) return TlsProbeResult{TlsProbeVerdict::kClosed, ""};
+  return second;
+}
+
+}  // namespace
+
 TlsDiagnoser::TlsDiagnoser(std::string target, TlsOptions tls, absl::Duration min_interval)
     : target_(std::move(target)), tls_(std::move(tls)), min_interval_(min_interval) {}
 
 std::string TlsDiagnoser::Explain() {
   absl::MutexLock lock(&mu_);
   if (absl::Now() - last_probe_ < min_interval_) return last_reason_;
-  const TlsProbeResult probe = ProbeTls(target_, tls_, absl::Seconds(3));
+  const TlsProbeResult probe = ConfirmedProbe(target_, tls_);
   last_probe_ = absl::Now();
   last_reason_ = probe.detail.empty() ? "" : absl::StrCat("TLS to ", target_, ": ", probe.detail);
   return last_reason_;
@@ -102,7 +120,7 @@ absl::Status TlsDiagnoser::Refine(const absl::Status& failure) {
 }
 
 absl::Status PreflightTls(const std::string& target, const TlsOptions& tls) {
-  const TlsProbeResult probe = ProbeTls(target, tls, absl::Seconds(3));
+  const TlsProbeResult probe = ConfirmedProbe(target, tls);
   if (probe.detail.empty()) return absl::OkStatus();
   return absl::FailedPreconditionError(absl::StrCat("TLS to ", target, ": ", probe.detail));
 }
@@ -135,6 +153,26 @@ void ChannelSecurity::ApplyTo(grpc::ChannelArguments* args) const {
 
 std::shared_ptr<TlsDiagnoser> ChannelSecurity::DiagnoserFor(const std::string& target) const {
   return std::make_shared<TlsDiagnoser>(target, tls_);
+}
+
+absl::Status CheckPeerIsActor(const grpc::ServerContextBase& context, const TlsOptions& tls,
+                              const std::string& actor_id) {
+  if (!tls.bind_actor_ids) return absl::OkStatus();
+  std::shared_ptr<const grpc::AuthContext> auth = context.auth_context();
+  std::vector<std::string> names;
+  if (auth != nullptr) {
+    for (const char* property : {GRPC_X509_CN_PROPERTY_NAME, GRPC_X509_SAN_PROPERTY_NAME}) {
+      for (const grpc::string_ref& name : auth->FindPropertyValues(property)) {
+        if (absl::string_view(name.data(), name.size()) == actor_id) return absl::OkStatus();
+        names.emplace_back(name.data(), name.size());
+      }
+    }
+  }
+  return absl::PermissionDeniedError(absl::StrCat(
+      "the client certificate does not name ", actor_id, " (it names ",
+      names.empty() ? std::string("nothing") : absl::StrJoin(names, ", "),
+      "); with tls.bind_actor_ids each actor presents a certificate whose subject CN or a DNS "
+      "subjectAltName is its id"));
 }
 
 }  // namespace viper

@@ -14,6 +14,7 @@
 #include "common/tls_options.h"
 #include "grpcpp/security/credentials.h"
 #include "grpcpp/security/server_credentials.h"
+#include "grpcpp/server_context.h"
 #include "grpcpp/support/channel_arguments.h"
 
 namespace viper {
@@ -51,6 +52,12 @@ class TlsDiagnoser {
 // OK unless a TLS handshake with `target` (host:port) shows a TLS problem; then
 // FAILED_PRECONDITION "TLS to <target>: <reason>". An unreachable target is OK: it may be starting.
 absl::Status PreflightTls(const std::string& target, const TlsOptions& tls);
+
+// Under tls.bind_actor_ids: OK when the calling peer's client certificate names `actor_id` (its
+// subject CN or a DNS subjectAltName); otherwise PERMISSION_DENIED naming the actor and the
+// names the certificate carries. OK when bind_actor_ids is off.
+absl::Status CheckPeerIsActor(const grpc::ServerContextBase& context, const TlsOptions& tls,
+                              const std::string& actor_id);
 
 // Credentials for a client's channels, loaded once per process.
 class ChannelSecurity {

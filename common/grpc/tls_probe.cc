@@ -282,6 +282,15 @@ TlsProbeResult ProbeTls(const std::string& target, const TlsOptions& tls, absl::
     }
     const std::string reason = LastOpenSslReason();
     if (absl::StrContains(reason, "alert")) return FromServerAlert(reason, tls, seen);
+    // An end of stream without a byte of TLS from the server is no verdict: a plaintext server
+    // answers a ClientHello with its HTTP/2 preface ("wrong version number"), while a server
+    // being killed, or a relay whose upstream is down, just closes. Calling that "no TLS" made a
+    // captioner restart fatal to its clients.
+    const bool closed = reason == "connection closed during the handshake" || absl::StrContains(reason, "unexpected eof");
+    if (closed && seen.leaf_issuer.empty() && !seen.client_cert_requested) {
+      return Result(TlsProbeVerdict::kClosed, "");
+    }
+    if (closed) return FromServerAlert(reason, tls, seen);
     return Result(TlsProbeVerdict::kNoTls,
                   absl::StrCat("the server does not speak TLS (", reason,
                                "); this client has tls.ca_file set: is the server started without TLS?"));

@@ -14,6 +14,8 @@ namespace viper {
 enum class TlsProbeVerdict {
   kAccepted,       // the handshake (and the server's first HTTP/2 frame) went through
   kUnreachable,    // no TCP connection within the timeout: nothing to say about TLS
+  kClosed,         // connected, then closed before any TLS answer: a server going down or a relay
+                   // without its upstream; nothing to blame on TLS either
   kNoTls,          // the server does not speak TLS but this client is configured for it
   kServerIsTls,    // this client is plaintext and the server speaks TLS
   kUnknownCa,      // the server's certificate does not chain to this client's CA file
@@ -25,7 +27,7 @@ enum class TlsProbeVerdict {
 
 struct TlsProbeResult {
   TlsProbeVerdict verdict = TlsProbeVerdict::kAccepted;
-  std::string detail;  // a sentence naming the problem; empty for kAccepted and kUnreachable
+  std::string detail;  // a sentence naming the problem; empty for kAccepted, kUnreachable, kClosed
 };
 
 // `target` is host:port (as the channel was given it). `tls.enabled()` false probes as a

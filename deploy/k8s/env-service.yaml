@@ -10,10 +10,9 @@
 # Deployment + Service per group of actors to scale out. With a single replica a
 # PodDisruptionBudget could only block node drains (minAvailable 1) or allow what happens
 # anyway, so there is none: an eviction restarts the actors' episodes (fresh incarnations).
-# `--backend builtin` is the C++ EnvService, which serves grpc.health.v1.Health for the probes.
-# (`--backend alfworld` makes the process ALFWorld's Python engine, env/alfworld/service.py,
-# which answers EnvService.Health but not yet grpc.health.v1: its probes would need a tcpSocket
-# check until it does.)
+# `--backend builtin` is the C++ EnvService; `--backend alfworld` makes the process ALFWorld's
+# Python engine (env/alfworld/alfworld_service.py). Both serve grpc.health.v1.Health for the
+# probes.
 apiVersion: v1
 kind: Service
 metadata:

@@ -99,6 +99,60 @@ def server_credentials(args, grpc):
         require_client_auth=args.tls_mutual)
 
 
+def read_health_request(data):
+    """HealthCheckRequest's `service` (field 1, a string) from its wire bytes; other fields skipped."""
+    def varint(at):
+        value, shift = 0, 0
+        while True:
+            if at >= len(data):
+                raise ValueError("truncated varint")
+            byte = data[at]
+            value |= (byte & 0x7F) << shift
+            at, shift = at + 1, shift + 7
+            if not byte & 0x80:
+                return value, at
+    service, at = "", 0
+    while at < len(data):
+        key, at = varint(at)
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            _, at = varint(at)
+        elif wire == 2:
+            length, at = varint(at)
+            if at + length > len(data):
+                raise ValueError("truncated field")
+            if field == 1:
+                service = data[at:at + length].decode("utf-8")
+            at += length
+        else:
+            raise ValueError(f"wire type {wire}")
+    return service
+
+
+def add_health_service(grpc, server, served):
+    """grpc.health.v1.Health/Check, as the C++ servers answer it (gRPC's default health service) and
+    as Kubernetes' gRPC probes call it: SERVING for "" and each service in `served`, NOT_FOUND for
+    other names. Unauthenticated, like theirs. The two messages are one field each, so they are
+    read and written here rather than generated: HealthCheckResponse{status: SERVING} is 08 01."""
+    serving = bytes([0x08, 0x01])
+
+    def check(service, context):
+        if service not in served:
+            context.abort(grpc.StatusCode.NOT_FOUND, f"unknown service '{service}'")
+        return serving
+
+    def parse(data):
+        try:
+            return read_health_request(data)
+        except (ValueError, UnicodeDecodeError):
+            return None  # answered NOT_FOUND: None is no service's name
+
+    handler = grpc.method_handlers_generic_handler("grpc.health.v1.Health", {
+        "Check": grpc.unary_unary_rpc_method_handler(check, request_deserializer=parse,
+                                                     response_serializer=lambda r: r)})
+    server.add_generic_rpc_handlers((handler,))
+
+
 def main(argv):
     args = parse_args(argv)
     for flag in ("max_sessions", "max_slots", "max_batch_items", "threads"):
@@ -123,6 +177,7 @@ def main(argv):
         signal.signal(sig, lambda s, _f: stop.set())
     server = grpc.server(concurrent.futures.ThreadPoolExecutor(max_workers=args.threads))
     pb_grpc.add_EnvServiceServicer_to_server(servicer, server)
+    add_health_service(grpc, server, {"", "viper.env.v1.EnvService"})
     try:
         port = (server.add_secure_port(args.address, credentials) if credentials is not None
                 else server.add_insecure_port(args.address))

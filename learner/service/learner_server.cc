@@ -6,6 +6,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/grpc/grpc_auth.h"
 #include "common/grpc/server_setup.h"
+#include "common/grpc/tls.h"
 #include "common/status_macros.h"
 #include "grpcpp/impl/codegen/proto_utils.h"
 #include "grpc/grpc.h"
@@ -87,7 +88,12 @@ absl::Status LearnerServiceImpl::DoSubmit(const grpc::ServerContext& context,
   }
   std::vector<protocol::Episode> episodes;
   episodes.reserve(request.episodes_size());
-  for (const v1::Episode& e : request.episodes()) episodes.push_back(protocol::FromProto(e));
+  for (const v1::Episode& e : request.episodes()) {
+    if (episodes.empty() || episodes.back().id.actor_id != e.id().actor_id()) {
+      VIPER_RETURN_IF_ERROR(CheckPeerIsActor(context, options_.tls, e.id().actor_id()));
+    }
+    episodes.push_back(protocol::FromProto(e));
+  }
   absl::StatusOr<std::vector<EpisodeAck>> acks = options_.intake->Accept(std::move(episodes));
   if (!acks.ok()) {
     // Nothing of this request was stored: the client must resend, so say "try again".
@@ -121,6 +127,7 @@ absl::Status LearnerServiceImpl::CheckWatchRequest(const grpc::CallbackServerCon
   VIPER_RETURN_IF_ERROR(CheckProtocol(parsed->protocol_version()));
   if (!parsed->actor_id().empty()) {
     VIPER_RETURN_IF_ERROR(protocol::ValidateActorId(parsed->actor_id(), "actor_id"));
+    VIPER_RETURN_IF_ERROR(CheckPeerIsActor(context, options_.tls, parsed->actor_id()));
   }
   // Streams are bounded so that a misbehaving fleet cannot grow the learner's memory without end.
   if (watchers_.fetch_add(1) >= options_.max_watchers) {

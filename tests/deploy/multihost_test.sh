@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # A run across hosts: network namespaces joined by veth pairs through a bridge (in a switch
 # namespace of its own, so nothing touches this machine's interfaces), each with its own address:
-# a learner host, two captioner hosts (replicas behind one name, captioner.viper, that the actors'
-# clients balance over), three actor hosts and a monitor host. The real processes run on them
-# (learner ppo, captioner serve, actor), reaching each other only over that network (run.bind
-# 0.0.0.0, learner.host and captioner.host names and addresses of the hosts), through a lockstep PPO
-# run with captions; then the audit. The monitor runs Debian's Prometheus server scraping every
+# two learner hosts (rank 0 and rank 1 of a 2-rank Gloo learner), two captioner hosts (replicas
+# behind one name, captioner.viper, that the actors' clients balance over), three actor hosts and
+# a monitor host. The real processes run on them (learner ppo, captioner serve, actor), reaching
+# each other only over that network (run.bind 0.0.0.0, learner.host and captioner.host names of
+# the hosts) and only over mutual TLS (a CA this test makes with openssl; a certificate per
+# service name and per actor, tls.bind_actor_ids on), through a lockstep PPO run with captions;
+# then the audit. The monitor runs Debian's Prometheus server scraping every
 # process: `promtool check metrics` must be clean on every /metrics endpoint, and every query of
 # deploy/grafana/viper-rl.json must return a series through Prometheus' HTTP API.
 #
@@ -13,8 +15,9 @@
 # end to the learner's next update, and the episodes re-sent, from the learner's duplicate count):
 # 5 % packet loss (nftables) and 100 ± 20 ms delay each way (a relay on that host; this kernel has
 # no netem) on actor0's link from the start; a 30 s partition of actor1; SIGKILL of every process
-# on the learner host, then a restart; SIGKILL of captioner replica a, then a restart; SIGKILL of
-# replica b for good. The run goes on and the audit is exact.
+# on the learner host (rank 1, on its own host, then stops by itself, naming the lost rank), then a
+# restart of both ranks; SIGKILL of captioner replica a, then a restart; SIGKILL of replica b for
+# good. The run goes on and the audit is exact.
 #
 # Every namespace, process and /etc/netns file it made is removed on exit, also when it fails or
 # is interrupted. Needs root (ip netns, nft).
@@ -27,7 +30,7 @@ FAULTS=0
 NAME=multihost_test
 [ $FAULTS = 1 ] && NAME=multihost_faults_test
 [ "$(id -u)" = 0 ] || { echo "$NAME: needs root for ip netns (run as root or under sudo)"; exit 1; }
-for tool in ip nft prometheus promtool curl; do
+for tool in ip nft prometheus promtool curl openssl; do
   command -v $tool > /dev/null || { echo "$NAME: needs $tool (scripts/install_deps.sh installs it)"; exit 1; }
 done
 REPO=$(cd "$(dirname "$0")/../.." && pwd)
@@ -38,9 +41,9 @@ say() { echo "$NAME: $*"; }
 
 PREFIX="vmh$$"  # namespaces: $PREFIX-sw (the bridge), $PREFIX-<host>
 SUBNET=10.77.$(( $$ % 200 + 20 ))
-declare -A ADDRESS=([learner]=$SUBNET.10 [captioner-a]=$SUBNET.11 [captioner-b]=$SUBNET.12
+declare -A ADDRESS=([learner]=$SUBNET.10 [learner-1]=$SUBNET.13 [captioner-a]=$SUBNET.11 [captioner-b]=$SUBNET.12
                     [actor0]=$SUBNET.20 [actor1]=$SUBNET.21 [actor2]=$SUBNET.22 [monitor]=$SUBNET.30)
-HOSTS=(learner captioner-a captioner-b actor0 actor1 actor2 monitor)
+HOSTS=(learner learner-1 captioner-a captioner-b actor0 actor1 actor2 monitor)
 
 cleanup() {
   local status=$?
@@ -78,6 +81,13 @@ make_hosts() {
     printf '127.0.0.1 localhost\n%s captioner.viper\n%s captioner.viper\n%s learner.viper\n' \
       "${ADDRESS[captioner-a]}" "${ADDRESS[captioner-b]}" "${ADDRESS[learner]}" > "/etc/netns/$PREFIX-$h/hosts"
   done
+  if [ $FAULTS = 1 ]; then
+    # actor0 reaches the services through its delay relay: their names lead to the relay's
+    # loopback addresses there (so TLS still checks the services' names), and the relay goes on
+    # to the hosts under other names.
+    printf '127.0.0.1 localhost\n127.0.0.2 learner.viper\n127.0.0.3 captioner.viper\n%s learner-host.viper\n%s captioner-hosts.viper\n%s captioner-hosts.viper\n' \
+      "${ADDRESS[learner]}" "${ADDRESS[captioner-a]}" "${ADDRESS[captioner-b]}" > "/etc/netns/$PREFIX-actor0/hosts"
+  fi
 }
 
 on() { local h=$1; shift; ip netns exec "$PREFIX-$h" "$@"; }
@@ -100,32 +110,55 @@ say "hosts $(for h in "${HOSTS[@]}"; do printf '%s=%s ' "$h" "${ADDRESS[$h]}"; d
 # The hosts are separate: the learner's own loopback does not reach a captioner.
 on learner bash -c "exec 3<>/dev/tcp/127.0.0.1/50471" 2> /dev/null && { say "namespaces share loopback"; exit 1; }
 
+# The PKI: a CA; a certificate per service name (the learner's, the captioners' shared name) and
+# one per actor naming its id (CN actor-<i>), which the learner checks (tls.bind_actor_ids).
+P=$WORK/pki
+mkdir -p "$P"
+openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 2 -subj "/CN=viper-test-ca" \
+  -keyout "$P/ca.key" -out "$P/ca.pem" 2> /dev/null
+make_cert() {  # name subject-alt-names extended-key-usage
+  openssl req -new -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj "/CN=$1" \
+    -keyout "$P/$1.key" -out "$P/$1.csr" 2> /dev/null
+  printf 'subjectAltName=%s\nextendedKeyUsage=%s\n' "$2" "$3" > "$P/$1.ext"
+  openssl x509 -req -in "$P/$1.csr" -CA "$P/ca.pem" -CAkey "$P/ca.key" -CAcreateserial -days 2 \
+    -extfile "$P/$1.ext" -out "$P/$1.pem" 2> /dev/null
+}
+make_cert learner DNS:learner.viper serverAuth
+make_cert captioner DNS:captioner.viper serverAuth
+for i in 0 1 2; do make_cert "actor-$i" "DNS:actor-$i.viper" clientAuth; done
+
 "$VIPER" policy init --out "$WORK/policy" --vocab-games 40 --hidden 32 --layers 1 --heads 2 --kv-heads 1 --ffn 64 > /dev/null
 "$VIPER" captioner train --out "$WORK/captioner" --max-steps 20 --minutes 0 --games 4 --threads 1 > "$WORK/logs/captioner-train.log" 2>&1
 TOKEN=multihost-test-token
 echo "$TOKEN" > "$WORK/token"
-write_config() {  # file learner-host captioner-host
+write_config() {  # file certificate-name tls-extra
   cat > "$1" <<YAML
 run: {name: multihost, dir: $WORK/runs, seed: 5, auth_token: "$TOKEN", bind: 0.0.0.0}
+tls: {ca_file: $P/ca.pem, cert_file: $P/$2.pem, key_file: $P/$2.key, mutual: true$3}
 policy: {base: $WORK/policy, perception: caption, temperature: 0.7}
-captioner: {model: $WORK/captioner, host: $3, port: 50471}
-learner: {host: $2, port: 50470, updates: 100000, lockstep: true, episodes_per_update: 6,
+captioner: {model: $WORK/captioner, host: captioner.viper, port: 50471}
+learner: {host: learner.viper, port: 50470, ranks: 2, updates: 100000, lockstep: true, episodes_per_update: 6,
           max_policy_lag: 0, checkpoint_every: 1, keep_checkpoints: 2, metrics_port: 9470}
 ppo: {epochs: 1, minibatch_size: 32}
 actors: {count: 3, envs_per_actor: 2, metrics_port_base: 9480}
 env: {episode_cap: 12}
 YAML
 }
-write_config "$WORK/run.yaml" learner.viper captioner.viper
-ACTOR_CONFIG=("$WORK/run.yaml" "$WORK/run.yaml" "$WORK/run.yaml")
+write_config "$WORK/learner.yaml" learner ", bind_actor_ids: true"
+for i in 0 1 2; do write_config "$WORK/actor-$i.yaml" "actor-$i" ""; done
 
 start_captioner() {  # replica (a or b)
   ip netns exec "$PREFIX-captioner-$1" "$VIPER" captioner serve --model "$WORK/captioner" --address 0.0.0.0 \
-    --port 50471 --metrics-address "0.0.0.0:9461" --auth-token-file "$WORK/token" >> "$WORK/logs/captioner-$1.log" 2>&1 &
+    --port 50471 --metrics-address "0.0.0.0:9461" --auth-token-file "$WORK/token" --tls-ca-file "$P/ca.pem" \
+    --tls-cert-file "$P/captioner.pem" --tls-key-file "$P/captioner.key" --tls-mutual >> "$WORK/logs/captioner-$1.log" 2>&1 &
 }
+# Rank 0 on the learner host serves the actors and the c10d store (learner.port + 1); rank 1 on its
+# own host joins it by name, and their Gloo pairs connect host to host.
 start_learner() {
-  ip netns exec "$PREFIX-learner" "$VIPER" learner ppo --config "$WORK/run.yaml" --rank 0 >> "$WORK/logs/learner.log" 2>&1 &
+  ip netns exec "$PREFIX-learner" "$VIPER" learner ppo --config "$WORK/learner.yaml" --rank 0 >> "$WORK/logs/learner.log" 2>&1 &
   LEARNER=$!
+  ip netns exec "$PREFIX-learner-1" "$VIPER" learner ppo --config "$WORK/learner.yaml" --rank 1 >> "$WORK/logs/learner-1.log" 2>&1 &
+  LEARNER1=$!
 }
 start_captioner a
 start_captioner b
@@ -140,11 +173,24 @@ if [ $FAULTS = 1 ]; then
   on actor0 nft add chain inet faults out '{ type filter hook output priority 0; }'
   on actor0 nft add rule inet faults out oifname eth0 numgen random mod 100 '<' 5 counter drop
   ip netns exec "$PREFIX-actor0" python3 "$REPO/tests/deploy/delay_relay.py" --delay-ms 100 --jitter-ms 20 \
-    127.0.0.1:50470=learner.viper:50470 127.0.0.1:50471=captioner.viper:50471 > "$WORK/logs/relay.log" 2>&1 &
-  wait_for_port actor0 127.0.0.1 50470 30 "the delay relay"
-  write_config "$WORK/actor0.yaml" 127.0.0.1 127.0.0.1
-  ACTOR_CONFIG[0]="$WORK/actor0.yaml"
+    127.0.0.2:50470=learner-host.viper:50470 127.0.0.3:50471=captioner-hosts.viper:50471 > "$WORK/logs/relay.log" 2>&1 &
+  wait_for_port actor0 127.0.0.2 50470 30 "the delay relay"
 fi
+
+# TLS across hosts: a client without a certificate, and one with the CA only, are refused by name.
+tls_refused() {  # what expected-substring health-args...
+  local what=$1 expected=$2 out; shift 2
+  if out=$(on actor2 "$VIPER" health "$@" 2>&1) || [[ "$out" != *"$expected"* ]]; then
+    say "TLS refusal ($what) not as expected: $out"; exit 1
+  fi
+  say "refused over the bridge ($what): $out"
+}
+tls_refused "plaintext client to the learner" "speaks TLS and this client is plaintext" \
+  --service learner --target learner.viper:50470 --auth-token-file "$WORK/token"
+tls_refused "no client certificate, captioner" "requires a client certificate (mutual TLS)" \
+  --service captioner --target captioner.viper:50471 --auth-token-file "$WORK/token" --tls-ca-file "$P/ca.pem"
+on actor2 "$VIPER" health --service learner --target learner.viper:50470 --config "$WORK/actor-2.yaml" > "$WORK/health.json"
+say "learner health over mutual TLS from actor2's host: $(cat "$WORK/health.json")"
 
 # Prometheus on the monitor host, scraping every process over the network.
 cat > "$WORK/prometheus.yml" <<YAML
@@ -162,7 +208,7 @@ ip netns exec "$PREFIX-monitor" prometheus --config.file="$WORK/prometheus.yml" 
   --web.listen-address=0.0.0.0:9090 > "$WORK/logs/prometheus.log" 2>&1 &
 ACTORS=()
 for i in 0 1 2; do
-  ip netns exec "$PREFIX-actor$i" "$VIPER" actor --config "${ACTOR_CONFIG[$i]}" --index "$i" > "$WORK/logs/actor-$i.log" 2>&1 &
+  ip netns exec "$PREFIX-actor$i" "$VIPER" actor --config "$WORK/actor-$i.yaml" --index "$i" > "$WORK/logs/actor-$i.log" 2>&1 &
   ACTORS+=($!)
 done
 
@@ -216,7 +262,15 @@ if [ $FAULTS = 1 ]; then
   d0=$(duplicates)
   ip netns pids "$PREFIX-learner" | xargs -r kill -9
   wait "$LEARNER" 2> /dev/null || true
-  say "SIGKILL of every process on the learner host; restarting the learner"
+  say "SIGKILL of every process on the learner host (rank 0)"
+  for _ in $(seq 1 300); do kill -0 "$LEARNER1" 2> /dev/null || break; sleep 0.2; done
+  kill -9 "$LEARNER1" 2> /dev/null && say "rank 1 still ran 60 s after rank 0 was killed"
+  RANK1_STATUS=0
+  wait "$LEARNER1" || RANK1_STATUS=$?
+  lost=$(grep -m1 "lost the other ranks" "$WORK/logs/learner-1.log" || true)
+  [ "$RANK1_STATUS" != 0 ] && [ -n "$lost" ] || { say "rank 1 did not stop naming the lost rank (exit $RANK1_STATUS)"; tail -n 5 "$WORK/logs/learner-1.log"; exit 1; }
+  say "rank 1 (on its own host) stopped by itself, exit $RANK1_STATUS: $lost"
+  say "restarting both ranks"
   start_learner
   recover "SIGKILL of the learner host, restart" "$(now)" "$d0"
   grep "resumed from" "$WORK/logs/learner.log" | tail -1
@@ -293,6 +347,10 @@ TOTAL_DUPLICATES=$(duplicates)
 kill -TERM "$LEARNER" 2> /dev/null || true
 LEARNER_STATUS=0
 wait "$LEARNER" || LEARNER_STATUS=$?
+for _ in $(seq 1 300); do kill -0 "$LEARNER1" 2> /dev/null || break; sleep 0.2; done
+kill -9 "$LEARNER1" 2> /dev/null && say "rank 1 still ran 60 s after rank 0 ended"
+RANK1_STATUS=0
+wait "$LEARNER1" || RANK1_STATUS=$?  # rank 0's end reaches it through the group
 for pid in "${ACTORS[@]}"; do kill -TERM "$pid" 2> /dev/null || true; done
 for pid in "${ACTORS[@]}"; do wait "$pid" 2> /dev/null || true; done
 if [ "$LEARNER_STATUS" != 0 ]; then
@@ -301,8 +359,15 @@ if [ "$LEARNER_STATUS" != 0 ]; then
   exit 1
 fi
 [ "$METRICS_STATUS" = 0 ] || { say "metrics or dashboard check failed (above)"; exit 1; }
+[ "$RANK1_STATUS" = 0 ] || { say "learner rank 1 exited with $RANK1_STATUS"; tail -n 10 "$WORK/logs/learner-1.log"; exit 1; }
 UPDATES=$(sed -n 's/^learner: done at update \([0-9]*\).*/\1/p' "$WORK/logs/learner.log" | tail -1)
 [ "${UPDATES:-0}" -ge 8 ] || { say "the learner stopped after ${UPDATES:-0} updates (< 8)"; tail -n 5 "$WORK/logs/learner.log"; exit 1; }
+# Every update of rank 0 (since the last start) ran on rank 1 too, over the bridge.
+RANK1_UPDATES=$(grep -c "^rank 1: update on" "$WORK/logs/learner-1.log" || true)
+say "learner rank 1 on ${ADDRESS[learner-1]}: $(grep -m1 "joined 2 rank" "$WORK/logs/learner-1.log"); $RANK1_UPDATES updates"
+[ "$RANK1_UPDATES" -ge "$UPDATES" ] || { say "rank 1 ran $RANK1_UPDATES updates, rank 0 $UPDATES"; exit 1; }
+TLS_LINES=$(grep -h " TLS on " "$WORK/logs/learner.log" "$WORK/logs/captioner-a.log" | sort -u | head -n 2 | paste -sd ";" -)
+say "servers: $TLS_LINES"
 "$VIPER" learner audit --run "$WORK/runs/multihost" | tee "$WORK/audit.json"
 python3 - "$WORK/runs/multihost/episodes_used.tsv" "$WORK/audit.json" "$UPDATES" "$NAME" "$FAULTS" <<'PY'
 import collections, json, sys

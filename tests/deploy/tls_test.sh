@@ -2,14 +2,16 @@
 # TLS on every service, with a CA this test makes with openssl:
 #  1. refusals, each with its reason: a plaintext client, a client with another CA, a certificate
 #     for another name, no client certificate under mutual TLS, a client certificate from another
-#     CA, a TLS client against a plaintext server, the right TLS with a wrong token; and an actor
-#     whose CA is wrong ends at once with the reason instead of retrying;
+#     CA, a TLS client against a plaintext server, the right TLS with a wrong token; an actor
+#     whose CA is wrong ends at once with the reason instead of retrying; under
+#     tls.bind_actor_ids, an actor presenting another actor's certificate is refused;
 #  2. a short PPO run (`viper cluster`: captioner, learner, 2 actors) under mutual TLS, then
 #     `viper learner audit`.
 # Usage: tls_test.sh VIPER_BINARY WORK_DIR
 set -euo pipefail
 VIPER=$(realpath "$1")
 WORK=$2
+REPO=$(cd "$(dirname "$0")/../.." && pwd)
 rm -rf "$WORK"
 mkdir -p "$WORK/pki"
 PIDS=()
@@ -104,10 +106,10 @@ fi
 # --- the run under mutual TLS.
 "$VIPER" policy init --out "$WORK/policy" --vocab-games 40 --hidden 32 --layers 1 --heads 2 --kv-heads 1 --ffn 64 > /dev/null
 "$VIPER" captioner train --out "$WORK/captioner" --max-steps 20 --minutes 0 --games 4 --threads 1 > "$WORK/captioner-train.log" 2>&1
-write_config() {  # file run-name ca cert key
+write_config() {  # file run-name ca cert key [tls-extra]
   cat > "$1" <<YAML
 run: {name: $2, dir: $WORK/runs, seed: 7, auth_token: "tls-test-token"}
-tls: {ca_file: $3, cert_file: $4, key_file: $5, mutual: true}
+tls: {ca_file: $3, cert_file: $4, key_file: $5, mutual: true${6:-}}
 policy: {base: $WORK/policy, perception: caption, temperature: 0.7}
 captioner: {model: $WORK/captioner, port: 50571}
 learner: {port: 50570, updates: 4, lockstep: true, episodes_per_update: 4, max_policy_lag: 0}
@@ -119,7 +121,10 @@ YAML
 # One certificate for the run's processes on this host: servers present it and, under mutual
 # TLS, clients too, so it allows both uses.
 ( cd "$P" && make_cert run ca "DNS:localhost,IP:127.0.0.1" serverAuth,clientAuth )
-write_config "$WORK/check.yaml" tls-check "$P/ca.pem" "$P/run.pem" "$P/run.key"
+( cd "$P" && make_cert actor-0 ca "DNS:actor-0.viper" clientAuth )
+# The check learner binds actor ids to client certificates.
+write_config "$WORK/check.yaml" tls-check "$P/ca.pem" "$P/run.pem" "$P/run.key" ", bind_actor_ids: true"
+write_config "$WORK/impostor.yaml" tls-check "$P/ca.pem" "$P/actor-0.pem" "$P/actor-0.key"
 write_config "$WORK/run.yaml" tls "$P/ca.pem" "$P/run.pem" "$P/run.key"
 write_config "$WORK/bad-actor.yaml" tls-check "$P/other-ca.pem" "$P/run.pem" "$P/run.key"
 
@@ -158,8 +163,33 @@ elif [[ "$out" != *"is not signed by the CA in tls.ca_file"* ]]; then
 else
   say "refused (actor with another CA): $(echo "$out" | grep -m1 "TLS to")"
 fi
+# Actor 1 with actor 0's certificate: the learner refuses its weight stream and its episodes.
+"$VIPER" actor --config "$WORK/impostor.yaml" --index 1 > "$WORK/impostor.log" 2>&1 &
+IMPOSTOR=$!
+PIDS+=($IMPOSTOR)
+for _ in $(seq 1 600); do grep -q "does not name actor-1" "$WORK/impostor.log" && break; sleep 0.2; done
+kill "$IMPOSTOR" 2> /dev/null || true
+if line=$(grep -m1 "does not name actor-1" "$WORK/impostor.log"); then
+  say "refused (actor-1 with actor-0's certificate): $line"
+else
+  say "FAIL: actor-1 with actor-0's certificate was not refused: $(tail -n 3 "$WORK/impostor.log")"; FAILURES=$((FAILURES + 1))
+fi
+# ... and its episodes: one SubmitEpisodes call as actor-1 with actor-0's certificate (a Python
+# gRPC client, from the ALFWorld venv's grpcio).
+out=$("$REPO/.venv-alfworld/bin/python" "$REPO/tests/deploy/submit_as.py" "$REPO/proto/learner.proto" 127.0.0.1:50570 \
+  "$P/ca.pem" "$P/actor-0.pem" "$P/actor-0.key" tls-test-token actor-1 2>&1 | tail -n 1)
+if [[ "$out" == "PERMISSION_DENIED the client certificate does not name actor-1 (it names actor-0, actor-0.viper)"* ]]; then
+  say "refused (SubmitEpisodes as actor-1 with actor-0's certificate): $out"
+else
+  say "FAIL: SubmitEpisodes as actor-1 with actor-0's certificate: $out"; FAILURES=$((FAILURES + 1))
+fi
+
 cleanup
 PIDS=()
+# Nothing the impostor sent was stored.
+"$VIPER" learner audit --run "$WORK/runs/tls-check" > "$WORK/check-audit.json"
+python3 -c 'import json,sys; a=json.load(open(sys.argv[1])); sys.exit(0 if a["acknowledged"] == 0 else 1)' "$WORK/check-audit.json" ||
+  { say "FAIL: the check learner stored episodes: $(cat "$WORK/check-audit.json")"; FAILURES=$((FAILURES + 1)); }
 
 # --- the run under mutual TLS, through the launcher (it passes the TLS files to the captioner).
 "$VIPER" cluster --config "$WORK/run.yaml" > "$WORK/cluster.out" 2>&1 &

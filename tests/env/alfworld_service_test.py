@@ -82,6 +82,7 @@ class AlfworldServiceTest(unittest.TestCase):
         # The stubs the service generated are in a scratch folder; make our own the same way.
         import alfworld_service
         pb, pb_grpc = alfworld_service.load_stubs(os.path.join(SOURCE_DIR, "proto", "env.proto"))
+        cls.port = port
         stub = pb_grpc.EnvServiceStub(grpc.insecure_channel(f"127.0.0.1:{port}"))
         return pb, stub, proc
 
@@ -116,6 +117,18 @@ class AlfworldServiceTest(unittest.TestCase):
         self.assertEqual(dict(collections.Counter(g.task_type for g in games)), VALID_SEEN_PER_TASK)
         self.assertEqual([g.name for g in games], sorted(g.name for g in games))
         self.assertFalse(any("movable" in g.name or "Sliced" in g.name for g in games))
+
+    def test_standard_health_check_answers_as_kubernetes_probes_call_it(self):
+        # grpc.health.v1.Health/Check, as the kubelet's gRPC probe and the C++ servers speak it:
+        # HealthCheckRequest{service} -> HealthCheckResponse{status}; SERVING is 1 (bytes 08 01).
+        check = grpc.insecure_channel(f"127.0.0.1:{self.port}").unary_unary("/grpc.health.v1.Health/Check")
+        self.assertEqual(check(b""), b"\x08\x01")
+        name = b"viper.env.v1.EnvService"
+        self.assertEqual(check(b"\x0a" + bytes([len(name)]) + name), b"\x08\x01")
+        with self.assertRaises(grpc.RpcError) as ctx:
+            check(b"\x0a\x05other")
+        self.assertEqual(ctx.exception.code(), grpc.StatusCode.NOT_FOUND)
+        self.assertIn("unknown service 'other'", ctx.exception.details())
 
     def test_refusals_name_the_problem(self):
         ok = lambda **kw: self.pb.ResetItem(**{**dict(slot=0, split="valid_seen", game_index=0,

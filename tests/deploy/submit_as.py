@@ -1,0 +1,46 @@
+"""One SubmitEpisodes call over mutual TLS with a given client certificate, for an episode of a
+given actor id: prints the call's status code and message. tls_test.sh uses it to show that the
+learner, under tls.bind_actor_ids, refuses episodes an actor sends under another actor's name.
+
+    submit_as.py PROTO TARGET CA CERT KEY TOKEN ACTOR_ID
+
+Runs in a venv with grpcio and grpcio-tools (.venv-alfworld); stubs are generated from PROTO.
+"""
+import importlib
+import os
+import sys
+import tempfile
+
+import grpc
+from grpc_tools import protoc
+
+
+def stubs(proto):
+    out = tempfile.mkdtemp(prefix="viper-learner-stubs-")
+    include = os.path.join(os.path.dirname(protoc.__file__), "_proto")
+    if protoc.main(["protoc", f"-I{os.path.dirname(proto)}", f"-I{include}", f"--python_out={out}",
+                    f"--grpc_python_out={out}", proto]) != 0:
+        sys.exit(f"submit_as: protoc failed on {proto}")
+    sys.path.insert(0, out)
+    return importlib.import_module("learner_pb2"), importlib.import_module("learner_pb2_grpc")
+
+
+def main(proto, target, ca, cert, key, token, actor_id):
+    pb, pb_grpc = stubs(os.path.abspath(proto))
+    read = lambda path: open(path, "rb").read()
+    credentials = grpc.ssl_channel_credentials(read(ca), read(key), read(cert))
+    stub = pb_grpc.LearnerServiceStub(grpc.secure_channel(target, credentials))
+    step = pb.Step(goal=b"put a mug in the sink", description=b"a kitchen", candidates=[b"look"], chosen=0,
+                   behaviour_logp=0.0, value=0.0, reward=0.0, done=True)
+    episode = pb.Episode(id=pb.EpisodeId(actor_id=actor_id, incarnation=1, seq=1), policy_version=0,
+                         task_type="pick_and_place_simple", game=b"submit_as", steps=[step])
+    try:
+        response = stub.SubmitEpisodes(pb.SubmitRequest(protocol_version=1, episodes=[episode]),
+                                       metadata=[("authorization", f"Bearer {token}")], timeout=30)
+        print(f"OK {len(response.acks)} acks")
+    except grpc.RpcError as e:
+        print(f"{e.code().name} {e.details()}")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:8])
