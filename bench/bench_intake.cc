@@ -285,7 +285,13 @@ class SyntheticWatcher : public grpc::ClientReadReactor<grpc::ByteBuffer> {
     finished_ns_ = NowNanos();
     context_.TryCancel();
   }
-  void OnDone(const grpc::Status& /*status*/) override { done_->DecrementCount(); }
+  void OnDone(const grpc::Status& status) override {
+    if (bytes_ < version_wire_bytes_) {
+      std::cerr << "watcher: the stream ended after " << bytes_ << " of " << version_wire_bytes_
+                << " bytes: code " << status.error_code() << " " << status.error_message() << std::endl;
+    }
+    done_->DecrementCount();
+  }
 
  private:
   std::shared_ptr<grpc::Channel> channel_;
@@ -364,8 +370,13 @@ absl::StatusOr<nlohmann::json> RunBroadcast(const std::string& target, pid_t lea
     }
     for (absl::string_view line : absl::StrSplit(*text, '\n', absl::SkipEmpty())) {
       std::vector<std::string> fields = absl::StrSplit(line, ' ');
+      const int64_t received = std::stoll(fields[1]);
+      if (received < version_wire_bytes) {  // its stream ended early: no delivery to time
+        return absl::InternalError(absl::StrCat("a watcher received ", received, " of ", version_wire_bytes,
+                                                " bytes (see ", c.result, ".log)"));
+      }
       last_ns = std::max<int64_t>(last_ns, std::stoll(fields[0]));
-      data_bytes += std::stoll(fields[1]);
+      data_bytes += received;
     }
   }
   rss.Stop();
@@ -477,7 +488,9 @@ int BenchIntake(const Args& args) {
   }
   int64_t version_bytes = 0, wire_bytes = 0;
   {
-    const protocol::WeightSet set = Mistral7bLora(0);
+    // The versions broadcast are 1, 2, 3: one byte of version in every chunk, which version 0
+    // (the default, left out of the wire) would not have.
+    const protocol::WeightSet set = Mistral7bLora(1);
     for (const auto& t : set.tensors) version_bytes += static_cast<int64_t>(t.bytes.size());
     protocol::ForEachWeightsChunk(set, protocol::kMaxWeightsChunkBytes, [&](const v1::WeightsChunk& c) {
       wire_bytes += static_cast<int64_t>(c.ByteSizeLong());

@@ -15,3 +15,6 @@ set_tests_properties(k8s_manifest_test PROPERTIES TIMEOUT 120)
 add_test(NAME tls_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/tls_test.sh $<TARGET_FILE:viper>
          ${CMAKE_BINARY_DIR}/tls_test_run)
 set_tests_properties(tls_test PROPERTIES TIMEOUT 600 RUN_SERIAL TRUE)
+# viper bench intake in miniature: every episode accepted, whole versions delivered. ~15 s.
+add_test(NAME bench_intake_smoke_test COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/bench_intake_smoke_test.sh $<TARGET_FILE:viper>)
+set_tests_properties(bench_intake_smoke_test PROPERTIES TIMEOUT 300 RUN_SERIAL TRUE)
