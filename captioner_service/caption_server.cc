@@ -20,6 +20,10 @@ namespace {
 
 // While a caller waits for its batch, it looks this often whether its client went away.
 constexpr absl::Duration kCancelPollInterval = absl::Milliseconds(50);
+// gRPC carries a call's deadline as a relative timeout, so the server's copy ends later than the
+// client's by the request's transit and queueing; the client then cancels first. A cancellation
+// this close to the deadline is the deadline's, and is answered (and counted) as such.
+constexpr absl::Duration kDeadlineSkew = absl::Milliseconds(250);
 // A deadline this far out is "none" (gRPC reports a missing deadline as the end of time).
 constexpr absl::Duration kNoDeadline = absl::Hours(24 * 365);
 
@@ -305,8 +309,9 @@ absl::StatusOr<std::vector<std::string>> Batcher::Caption(std::vector<CaptionJob
     if (cancelled) wake = std::min(wake, absl::Now() + kCancelPollInterval);
     request->done_cv.WaitWithDeadline(&mu_, wake);
     if (request->finished) break;
-    const bool expired = absl::Now() >= deadline;
-    if (!expired && !(cancelled && cancelled())) continue;
+    const bool was_cancelled = cancelled && cancelled();
+    const bool expired = absl::Now() >= deadline || (was_cancelled && absl::Now() >= deadline - kDeadlineSkew);
+    if (!expired && !was_cancelled) continue;
     // Give up: images not started leave the queue; running ones finish and feed the cache.
     const int dropped = RemoveQueued(request.get());
     request->finished = true;

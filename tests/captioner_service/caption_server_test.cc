@@ -248,7 +248,10 @@ TEST_F(CaptionServerTest, ExpiredRequestIsDeadlineExceededAndItsImagesAreDropped
     text = server_->metrics_registry().Expose();
   }
   EXPECT_EQ(Sample(text, "viper_captioner_dropped_images_total"), 2);
-  EXPECT_EQ(Sample(text, "viper_captioner_requests_total{code=\"DEADLINE_EXCEEDED\"}"), 1);
+  // A client's deadline reaches the server as a relative timeout, so the server's copy ends a
+  // little later and the client's cancellation arrives first: that is still the deadline's.
+  EXPECT_EQ(Sample(text, "viper_captioner_requests_total{code=\"DEADLINE_EXCEEDED\"}"), 1)
+      << "CANCELLED: " << Sample(text, "viper_captioner_requests_total{code=\"CANCELLED\"}");
 }
 
 TEST_F(CaptionServerTest, FullQueueIsResourceExhaustedAtOnce) {
