@@ -114,18 +114,11 @@ on learner bash -c "exec 3<>/dev/tcp/127.0.0.1/50471" 2> /dev/null && { say "nam
 # one per actor naming its id (CN actor-<i>), which the learner checks (tls.bind_actor_ids).
 P=$WORK/pki
 mkdir -p "$P"
-openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 2 -subj "/CN=viper-test-ca" \
-  -keyout "$P/ca.key" -out "$P/ca.pem" 2> /dev/null
-make_cert() {  # name subject-alt-names extended-key-usage
-  openssl req -new -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj "/CN=$1" \
-    -keyout "$P/$1.key" -out "$P/$1.csr" 2> /dev/null
-  printf 'subjectAltName=%s\nextendedKeyUsage=%s\n' "$2" "$3" > "$P/$1.ext"
-  openssl x509 -req -in "$P/$1.csr" -CA "$P/ca.pem" -CAkey "$P/ca.key" -CAcreateserial -days 2 \
-    -extfile "$P/$1.ext" -out "$P/$1.pem" 2> /dev/null
-}
-make_cert learner DNS:learner.viper serverAuth
-make_cert captioner DNS:captioner.viper serverAuth
-for i in 0 1 2; do make_cert "actor-$i" "DNS:actor-$i.viper" clientAuth; done
+source "$REPO/tests/deploy/pki.sh"
+make_ca "$P" ca
+make_cert "$P" learner ca DNS:learner.viper serverAuth
+make_cert "$P" captioner ca DNS:captioner.viper serverAuth
+for i in 0 1 2; do make_cert "$P" "actor-$i" ca "DNS:actor-$i.viper" clientAuth; done
 
 "$VIPER" policy init --out "$WORK/policy" --vocab-games 40 --hidden 32 --layers 1 --heads 2 --kv-heads 1 --ffn 64 > /dev/null
 "$VIPER" captioner train --out "$WORK/captioner" --max-steps 20 --minutes 0 --games 4 --threads 1 > "$WORK/logs/captioner-train.log" 2>&1

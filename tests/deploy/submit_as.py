@@ -6,27 +6,18 @@ learner, under tls.bind_actor_ids, refuses episodes an actor sends under another
 
 Runs in a venv with grpcio and grpcio-tools (.venv-alfworld); stubs are generated from PROTO.
 """
-import importlib
 import os
 import sys
-import tempfile
 
 import grpc
-from grpc_tools import protoc
 
-
-def stubs(proto):
-    out = tempfile.mkdtemp(prefix="viper-learner-stubs-")
-    include = os.path.join(os.path.dirname(protoc.__file__), "_proto")
-    if protoc.main(["protoc", f"-I{os.path.dirname(proto)}", f"-I{include}", f"--python_out={out}",
-                    f"--grpc_python_out={out}", proto]) != 0:
-        sys.exit(f"submit_as: protoc failed on {proto}")
-    sys.path.insert(0, out)
-    return importlib.import_module("learner_pb2"), importlib.import_module("learner_pb2_grpc")
+REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..")
+sys.path.insert(0, os.path.join(REPO, "env", "alfworld"))
+from alfworld_service import load_stubs  # generates stubs from a proto, as the env service does
 
 
 def main(proto, target, ca, cert, key, token, actor_id):
-    pb, pb_grpc = stubs(os.path.abspath(proto))
+    pb, pb_grpc = load_stubs(proto)
     read = lambda path: open(path, "rb").read()
     credentials = grpc.ssl_channel_credentials(read(ca), read(key), read(cert))
     stub = pb_grpc.LearnerServiceStub(grpc.secure_channel(target, credentials))

@@ -20,26 +20,14 @@ trap cleanup EXIT
 say() { echo "tls_test: $*"; }
 
 # --- the PKI: a CA, another CA, server certificates for two names, client certificates from both CAs.
-cd "$WORK/pki"
-make_ca() {  # name
-  openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 2 -subj "/CN=$1" \
-    -keyout "$1.key" -out "$1.pem" 2> /dev/null
-}
-make_cert() {  # name ca subject-alt-names extended-key-usage
-  openssl req -new -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj "/CN=$1" \
-    -keyout "$1.key" -out "$1.csr" 2> /dev/null
-  printf 'subjectAltName=%s\nextendedKeyUsage=%s\n' "$3" "$4" > "$1.ext"
-  openssl x509 -req -in "$1.csr" -CA "$2.pem" -CAkey "$2.key" -CAcreateserial -days 2 \
-    -extfile "$1.ext" -out "$1.pem" 2> /dev/null
-}
-make_ca ca
-make_ca other-ca
-make_cert server ca "DNS:localhost,IP:127.0.0.1" serverAuth
-make_cert elsewhere ca "DNS:elsewhere.viper" serverAuth
-make_cert client ca "DNS:actor.viper" clientAuth
-make_cert stranger other-ca "DNS:actor.viper" clientAuth
-cd - > /dev/null
+source "$REPO/tests/deploy/pki.sh"
 P=$WORK/pki
+make_ca "$P" ca
+make_ca "$P" other-ca
+make_cert "$P" server ca "DNS:localhost,IP:127.0.0.1" serverAuth
+make_cert "$P" elsewhere ca "DNS:elsewhere.viper" serverAuth
+make_cert "$P" client ca "DNS:actor.viper" clientAuth
+make_cert "$P" stranger other-ca "DNS:actor.viper" clientAuth
 echo "tls-test-token" > "$WORK/token"
 echo "not-the-token" > "$WORK/wrong-token"
 
@@ -120,8 +108,8 @@ YAML
 }
 # One certificate for the run's processes on this host: servers present it and, under mutual
 # TLS, clients too, so it allows both uses.
-( cd "$P" && make_cert run ca "DNS:localhost,IP:127.0.0.1" serverAuth,clientAuth )
-( cd "$P" && make_cert actor-0 ca "DNS:actor-0.viper" clientAuth )
+make_cert "$P" run ca "DNS:localhost,IP:127.0.0.1" serverAuth,clientAuth
+make_cert "$P" actor-0 ca "DNS:actor-0.viper" clientAuth
 # The check learner binds actor ids to client certificates.
 write_config "$WORK/check.yaml" tls-check "$P/ca.pem" "$P/run.pem" "$P/run.key" ", bind_actor_ids: true"
 write_config "$WORK/impostor.yaml" tls-check "$P/ca.pem" "$P/actor-0.pem" "$P/actor-0.key"
